@@ -1,0 +1,83 @@
+"""Command line interface: ``taichi-dem run | bench | summary | cells | report | study``.
+
+Each sub-command parses its arguments here and calls one function of the module that owns the
+concept; heavy modules are imported lazily so ``taichi-dem --help`` is fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="taichi-dem", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run an oedometer program from a TOML config")
+    r.add_argument("config", help="scene TOML file")
+    r.add_argument("--out", required=True, help="output directory (run.h5, frames/, log)")
+    r.add_argument("--resume", action="store_true", help="continue a killed run from its last snapshot")
+    r.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
+    r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.add_argument("--arch", default=None, help="override backend.arch (cpu, cuda, vulkan)")
+    r.add_argument("--threads", type=int, default=None, help="override backend.threads")
+    r.add_argument("--no-render", action="store_true", help="skip frames and figures")
+
+    b = sub.add_parser("bench", help="engine benchmark on a dense cohesive packing")
+    b.add_argument("--n", type=int, default=9000, help="number of discs")
+    b.add_argument("--threads", type=int, nargs="*", default=None, help="thread counts (default 1 2)")
+    b.add_argument("--steps", type=int, default=2000, help="timed steps per measurement")
+    b.add_argument("--json", action="store_true", help="one JSON object per measurement")
+    b.add_argument("--arch", default="cpu")
+    b.add_argument("--what", choices=["engine", "cells", "render", "all"], default="engine")
+
+    s = sub.add_parser("summary", help="per-load-step table of a run file")
+    s.add_argument("run_file")
+    s.add_argument("--json", action="store_true", help="one JSON object per load step")
+
+    c = sub.add_parser("cells", help="granular-cell analysis of every load step of a run file")
+    c.add_argument("run_file")
+    c.add_argument("--json", action="store_true", help="one JSON object per load step")
+    c.add_argument("--out", default=None, help="companion file (default RUN.cells.h5)")
+
+    rep = sub.add_parser("report", help="self-contained HTML report with the paper's figures")
+    rep.add_argument("run_files", nargs="+")
+    rep.add_argument("--out", required=True, help="REPORT.html")
+
+    st = sub.add_parser("study", help="speed-versus-error study of the numerical knobs")
+    st.add_argument("--out", required=True, help="output directory for the table and plots")
+    st.add_argument("--n", type=int, default=900)
+    st.add_argument("--quick", action="store_true", help="fewer settings (for tests)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            from .protocol import run_command
+            return run_command(args)
+        if args.command == "bench":
+            from .bench import bench_command
+            return bench_command(args)
+        if args.command == "summary":
+            from .snapshot import summary_command
+            return summary_command(args.run_file, as_json=args.json)
+        if args.command == "cells":
+            from .cellfile import cells_command
+            return cells_command(args.run_file, as_json=args.json, out=args.out)
+        if args.command == "report":
+            from .report import report_command
+            return report_command(args.run_files, out=args.out)
+        if args.command == "study":
+            from .study import study_command
+            return study_command(args)
+    except (ValueError, FileNotFoundError, FileExistsError, PermissionError) as exc:
+        print(f"taichi-dem {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
