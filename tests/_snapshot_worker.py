@@ -1,0 +1,130 @@
+"""Subprocess helper for tests/test_snapshot.py: a live writer, a live reader, a writer to kill.
+
+usage: python _snapshot_worker.py write PATH N_FRAMES SLEEP_S
+       python _snapshot_worker.py read PATH N_FRAMES TIMEOUT_S
+       python _snapshot_worker.py killme PATH N_FRAMES      (writes, leaves a partial frame, waits)
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numpy as np
+
+from taichi_dem.snapshot import LOAD_STEP_COLUMNS, RunReader, RunWriter, Snapshot
+
+N = 7
+NAMES = ["p_target", "strain_rate"]
+CONFIG = {"physics": {"radius": 1.0e-6, "mu": 0.3}, "system": {"n": N}}
+TOML = "[physics]\nradius = 1.0e-6\nmu = 0.3\n\n[system]\nn = 7\n"
+
+
+def make_snapshot(k: int) -> Snapshot:
+    """Deterministic frame k: content is a function of k so a reader can check it."""
+    rng = np.random.default_rng(k)
+    m = k % 4  # 0..3 contacts, including zero
+    i = np.arange(m)
+    pairs = np.stack([i, i + 1 + (k % 3)], axis=1)
+    h = (k + 1) % 3
+    hp = np.stack([np.arange(h), np.arange(h) + 2], axis=1)
+    return Snapshot(
+        step=100 * k, time=1e-3 * k, load_step=k // 2 if k % 2 else -1,
+        kind="load_step" if k % 2 else "periodic", box=[1.0 + k, 2.0],
+        position=rng.random((N, 2)), velocity=rng.random((N, 2)), angular_velocity=rng.random(N),
+        contact_pairs=pairs, contact_normal_force=rng.random(m) - 0.5,
+        contact_tangential_force=rng.random(m) - 0.5, contact_branch=rng.random((m, 2)),
+        history_pairs=hp, history_displacement=rng.random((h, 2)),
+        controller={"p_target": float(k), "strain_rate": -0.5 * k},
+    )
+
+
+def load_row(i: int, snapshot: int) -> dict:
+    row = {c: float(i) + 0.5 for c in LOAD_STEP_COLUMNS}
+    row.update(index=i, equilibrated=i % 2, steps=1000 + i, snapshot=snapshot)
+    return row
+
+
+def same(a: Snapshot, b: Snapshot) -> bool:
+    for f in ("step", "time", "load_step", "kind", "controller"):
+        if getattr(a, f) != getattr(b, f):
+            return False
+    for f in ("box", "position", "velocity", "angular_velocity", "contact_pairs",
+              "contact_normal_force", "contact_tangential_force", "contact_branch",
+              "history_pairs", "history_displacement"):
+        x, y = getattr(a, f), getattr(b, f)
+        if x.shape != y.shape or not np.array_equal(x, y):
+            return False
+    return True
+
+
+def write(path: str, n_frames: int, sleep_s: float, mode: str = "new", start: int = 0) -> None:
+    with RunWriter(path, CONFIG, TOML, N, NAMES, mode=mode) as w:
+        for k in range(start, start + n_frames):
+            w.write_snapshot(make_snapshot(k))
+            if k % 2:
+                w.write_load_step(load_row(k // 2, k))
+            time.sleep(sleep_s)
+
+
+def read(path: str, n_frames: int, timeout_s: float) -> None:
+    t0 = time.monotonic()
+    while True:
+        try:
+            run = RunReader(path)
+            break
+        except (FileNotFoundError, ValueError):
+            if time.monotonic() - t0 > timeout_s:
+                raise
+            time.sleep(0.01)
+    with run:
+        while time.monotonic() - t0 < timeout_s:
+            ls = run.load_steps()  # before n: rows only refer to frames complete by then
+            n = run.n_snapshots
+            if len(ls["index"]) and ls["snapshot"][-1] >= n:
+                print("BAD load step", flush=True)
+                sys.exit(4)
+            if n:
+                # every complete frame must be exactly what the writer wrote
+                for k in {0, n // 2, n - 1}:
+                    if not same(run.snapshot(k), make_snapshot(k)):
+                        print(f"BAD frame {k} of {n}", flush=True)
+                        sys.exit(3)
+            print(n, flush=True)
+            if n >= n_frames:
+                return
+            time.sleep(0.005)
+    sys.exit(5)
+
+
+def killme(path: str, n_frames: int) -> None:
+    w = RunWriter(path, CONFIG, TOML, N, NAMES)
+    for k in range(n_frames):
+        w.write_snapshot(make_snapshot(k))
+        if k % 2:
+            w.write_load_step(load_row(k // 2, k))
+    # a frame interrupted half-way: ragged data and some per-frame data, no "step"
+    snap = make_snapshot(n_frames)
+    s = w._snaps
+    w._append(s["contact_pairs"], w._nm, np.array([[0, 1], [1, 2], [2, 3]]))
+    w._append(s["contact_normal_force"], w._nm, np.ones(3))
+    w._append(s["position"], w._nf, snap.position[None])
+    # and a load-step row interrupted half-way (no "index")
+    w._append(w._loads["p"], w._ns, np.array([9.0]))
+    w._f.flush()
+    print("ready", flush=True)
+    time.sleep(60)
+    os._exit(1)
+
+
+if __name__ == "__main__":
+    cmd, path = sys.argv[1], sys.argv[2]
+    if cmd == "write":
+        write(path, int(sys.argv[3]), float(sys.argv[4]))
+    elif cmd == "read":
+        read(path, int(sys.argv[3]), float(sys.argv[4]))
+    elif cmd == "killme":
+        killme(path, int(sys.argv[3]))
+    else:
+        sys.exit(f"unknown command {cmd}")

@@ -1,0 +1,359 @@
+"""Run file (taichi_dem/snapshot.py): round trips, live SWMR reading, kill -9 + resume, errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from taichi_dem import snapshot as S
+from taichi_dem.snapshot import (LOAD_STEP_COLUMNS, SCHEMA_VERSION, RunFileError, RunReader,
+                                 RunWriter, Snapshot, check_output_path, summary_command)
+
+sys.path.insert(0, str(Path(__file__).parent))
+import _snapshot_worker as W  # noqa: E402
+
+WORKER = str(Path(__file__).parent / "_snapshot_worker.py")
+ENV = {**os.environ, "PYTHONPATH": str(Path(__file__).parent) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
+def _write(path, n_frames, mode="new", start=0):
+    W.write(str(path), n_frames, 0.0, mode=mode, start=start)
+
+
+# ------------------------------------------------------------------------------ round trips
+
+def test_round_trip_snapshots_and_load_steps(tmp_path):
+    p = tmp_path / "run.h5"
+    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES) as w:
+        for k in range(6):
+            assert w.write_snapshot(W.make_snapshot(k)) == k
+            if k % 2:
+                assert w.write_load_step(W.load_row(k // 2, k)) == k // 2
+        assert w.n_snapshots == 6 and w.n_load_steps == 3
+    with RunReader(p) as run:
+        assert run.version == SCHEMA_VERSION
+        assert run.n_particles == W.N and run.radius == 1.0e-6
+        assert run.n_snapshots == 6
+        counts = []
+        for k in range(6):
+            s = run.snapshot(k)
+            assert W.same(s, W.make_snapshot(k)), k
+            counts.append(s.n_contacts)
+            assert s.contact_pairs.dtype == np.int64 and s.contact_pairs.shape == (s.n_contacts, 2)
+        assert 0 in counts and max(counts) == 3  # zero-contact frames included
+        assert W.same(run.snapshot(-1), W.make_snapshot(5))
+        assert W.same(run.last_snapshot(), W.make_snapshot(5))
+        ls = run.load_steps()
+        assert set(ls) == set(LOAD_STEP_COLUMNS)
+        assert list(ls["index"]) == [0, 1, 2]
+        assert list(ls["snapshot"]) == [1, 3, 5]
+        assert ls["equilibrated"].dtype.kind == "i" and list(ls["equilibrated"]) == [0, 1, 0]
+        np.testing.assert_allclose(ls["p_ext"], [0.5, 1.5, 2.5])
+        assert W.same(run.load_step_snapshot(1), W.make_snapshot(3))
+        assert W.same(run.load_step_snapshot(-1), W.make_snapshot(5))
+        with pytest.raises(IndexError):
+            run.snapshot(6)
+        with pytest.raises(IndexError):
+            run.load_step_snapshot(3)
+
+
+def test_schema_layout(tmp_path):
+    p = tmp_path / "run.h5"
+    _write(p, 3)
+    with h5py.File(p, "r") as f:
+        assert f.attrs["schema"] == "taichi-dem-run" and f.attrs["version"] == SCHEMA_VERSION
+        assert "taichi_dem_version" in f.attrs and "SI" in f.attrs["units"]
+        assert f.attrs["config_toml"] == W.TOML
+        assert f["config"].attrs["physics.radius"] == 1.0e-6
+        s = f["snapshots"]
+        assert s["position"].shape == (3, W.N, 2) and s["position"].maxshape == (None, W.N, 2)
+        assert s["step"].shape == (3,) and s["step"].chunks is not None
+        assert s["kind"].dtype == np.int8 and list(s["kind"][:]) == [0, 1, 0]
+        assert list(s["controller"].attrs["names"]) == W.NAMES and s["controller"].shape == (3, 2)
+        assert s["contact_pairs"].shape == (int(s["contact_count"][:].sum()), 2)
+        assert list(s["contact_start"][:]) == [0, 0, 1]
+        for c in LOAD_STEP_COLUMNS:
+            assert f["load_steps"][c].maxshape == (None,) and "units" in f["load_steps"][c].attrs
+
+
+def test_empty_run_and_no_controller(tmp_path):
+    p = tmp_path / "run.h5"
+    with RunWriter(p, {"physics": {"radius": 2.0}}, "", 3, []):
+        pass
+    with RunReader(p) as run:
+        assert run.n_snapshots == 0 and run.last_snapshot() is None
+        assert all(v.shape == (0,) for v in run.load_steps().values())
+    with RunWriter(p, {}, "", 3, [], mode="resume") as w:
+        z = np.zeros((3, 2))
+        w.write_snapshot(Snapshot(0, 0.0, -1, "periodic", [1, 1], z, z, np.zeros(3), [], [], [], [], [], []))
+    with RunReader(p) as run:
+        s = run.snapshot(0)
+        assert s.controller == {} and s.contact_pairs.shape == (0, 2) and s.history_displacement.shape == (0, 2)
+
+
+def test_config_round_trip(tmp_path):
+    cfg = {
+        "physics": {"radius": 5.0e-7, "k_n": 0.1, "dlvo": {"A": 1e-20, "on": True}},
+        "system": {"n": 900, "seed": 7, "name": "dense"},
+        "program": {"P_star": [0.02, 0.04, 0.08], "steps": [1, 2, 3], "tags": ["a", "b"],
+                    "flags": [True, False]},
+        "mixed": [1, 2.5], "nested": [[1, 2], [3]], "tables": [{"a": 1}, {"a": 2}],
+        "empty_list": [], "empty_table": {}, "top": 1.5,
+    }
+    toml_text = '# a comment\n[physics]\nradius = 5.0e-7  # m\n\n[program]\nP_star = [0.02, 0.04]\n'
+    p = tmp_path / "run.h5"
+    with RunWriter(p, cfg, toml_text, 2, ["x"]):
+        pass
+    with RunReader(p) as run:
+        assert run.config == cfg
+        assert run.config_toml == toml_text
+        assert run.radius == 5.0e-7
+        assert isinstance(run.config["system"]["n"], int)
+        assert isinstance(run.config["physics"]["dlvo"]["on"], bool)
+    with h5py.File(p, "r") as f:  # flattened, lists as arrays
+        a = f["config"].attrs
+        assert a["physics.dlvo.A"] == 1e-20
+        np.testing.assert_allclose(a["program.P_star"], [0.02, 0.04, 0.08])
+    with pytest.raises(ValueError, match="a.b"):
+        RunWriter(tmp_path / "bad.h5", {"x": {"a.b": 1}}, "", 2, [])
+
+
+# ------------------------------------------------------------------------------ live + crash
+
+def test_reader_subprocess_sees_growing_consistent_file(tmp_path):
+    p = tmp_path / "run.h5"
+    n_frames = 40
+    writer = subprocess.Popen([sys.executable, WORKER, "write", str(p), str(n_frames), "0.02"],
+                              env=ENV, stdout=subprocess.PIPE, text=True)
+    reader = subprocess.Popen([sys.executable, WORKER, "read", str(p), str(n_frames), "30"],
+                              env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    out, err = reader.communicate(timeout=60)
+    assert writer.wait(timeout=60) == 0
+    assert reader.returncode == 0, out[-500:] + err[-2000:]
+    seen = [int(x) for x in out.split()]
+    assert seen == sorted(seen), "frame count went backwards"
+    assert seen[-1] == n_frames
+    assert len({n for n in seen if 0 < n < n_frames}) >= 3, f"reader did not see the file grow: {seen}"
+
+
+def test_kill9_then_resume(tmp_path):
+    p = tmp_path / "run.h5"
+    proc = subprocess.Popen([sys.executable, WORKER, "killme", str(p), "5"], env=ENV,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL
+    # the killed writer left the status flags set: a plain HDF5 write open is refused
+    with pytest.raises(OSError, match="already open"):
+        h5py.File(p, "r+")
+    # ... but the reader (SWMR read) sees the 5 complete frames and the 2 complete load steps
+    with RunReader(p) as run:
+        assert run.n_snapshots == 5 and len(run.load_steps()["index"]) == 2
+        assert W.same(run.last_snapshot(), W.make_snapshot(4))
+    check_output_path(p, "resume")
+    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume") as w:
+        assert w.n_snapshots == 5 and w.n_load_steps == 2
+        for k in range(5, 8):
+            assert w.write_snapshot(W.make_snapshot(k)) == k
+            if k % 2:
+                w.write_load_step(W.load_row(k // 2, k))
+    with h5py.File(p, "r+") as f:  # flags cleared: a plain write open works again
+        s = f["snapshots"]
+        assert s["step"].shape == (8,)
+        assert s["contact_pairs"].shape[0] == s["contact_start"][-1] + s["contact_count"][-1]
+        assert s["history_pairs"].shape[0] == s["history_start"][-1] + s["history_count"][-1]
+        assert all(f["load_steps"][c].shape == (4,) for c in LOAD_STEP_COLUMNS)
+    with RunReader(p) as run:
+        assert run.n_snapshots == 8
+        for k in range(8):
+            assert W.same(run.snapshot(k), W.make_snapshot(k)), k
+        ls = run.load_steps()
+        assert list(ls["index"]) == [0, 1, 2, 3] and list(ls["snapshot"]) == [1, 3, 5, 7]
+        assert run.config == W.CONFIG and run.config_toml == W.TOML
+    assert [x.name for x in tmp_path.iterdir()] == ["run.h5"]  # no temp files left behind
+
+
+def test_resume_clean_file_appends(tmp_path):
+    p = tmp_path / "run.h5"
+    _write(p, 3)
+    _write(p, 2, mode="resume", start=3)
+    with RunReader(p) as run:
+        assert run.n_snapshots == 5
+        assert all(W.same(run.snapshot(k), W.make_snapshot(k)) for k in range(5))
+        assert list(run.load_steps()["snapshot"]) == [1, 3]
+
+
+# ------------------------------------------------------------------------------ errors
+
+def test_existing_file_new_mode(tmp_path):
+    p = tmp_path / "run.h5"
+    _write(p, 1)
+    with pytest.raises(FileExistsError, match=r"--resume.*--overwrite") as e:
+        RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES)
+    assert str(p) in str(e.value)
+    with pytest.raises(FileExistsError):
+        check_output_path(p, "new")
+    # overwrite replaces it
+    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="overwrite"):
+        pass
+    with RunReader(p) as run:
+        assert run.n_snapshots == 0
+
+
+def test_unwritable_directory(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    for mode in ("new", "overwrite"):
+        with pytest.raises(PermissionError, match="file") as e:
+            check_output_path(blocker / "out" / "run.h5", mode)
+        assert str(blocker / "out" / "run.h5") in str(e.value)
+    with pytest.raises(PermissionError):
+        RunWriter(blocker / "run.h5", {}, "", 1, [])
+    # and a missing directory is created
+    assert check_output_path(tmp_path / "a" / "b" / "run.h5", "new").parent.is_dir()
+
+
+def test_resume_missing_file(tmp_path):
+    p = tmp_path / "run.h5"
+    with pytest.raises(FileNotFoundError, match="run.h5"):
+        check_output_path(p, "resume")
+    with pytest.raises(FileNotFoundError):
+        RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume")
+    with pytest.raises(FileNotFoundError):
+        RunReader(p)
+
+
+def test_corrupt_files(tmp_path):
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"this is not an HDF5 file" * 100)
+    good = tmp_path / "good.h5"
+    _write(good, 3)
+    trunc = tmp_path / "trunc.h5"
+    trunc.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f["x"] = 1
+    for bad in (junk, trunc, foreign):
+        with pytest.raises(RunFileError, match=bad.name):
+            RunReader(bad)
+        with pytest.raises(RunFileError, match=bad.name):
+            check_output_path(bad, "resume")
+        with pytest.raises(RunFileError):
+            RunWriter(bad, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume")
+    assert issubclass(RunFileError, ValueError)
+
+
+def test_wrong_version(tmp_path):
+    p = tmp_path / "run.h5"
+    _write(p, 1)
+    with h5py.File(p, "r+") as f:
+        f.attrs["version"] = SCHEMA_VERSION + 1
+    with pytest.raises(RunFileError, match=r"version 2.*version 1"):
+        RunReader(p)
+    with pytest.raises(RunFileError, match="version"):
+        RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume")
+
+
+def test_resume_mismatch(tmp_path):
+    p = tmp_path / "run.h5"
+    _write(p, 2)
+    with pytest.raises(RunFileError, match=rf"{W.N} particles, expected {W.N + 1}") as e:
+        RunWriter(p, W.CONFIG, W.TOML, W.N + 1, W.NAMES, mode="resume")
+    assert str(p) in str(e.value)
+    with pytest.raises(RunFileError, match="controller names"):
+        RunWriter(p, W.CONFIG, W.TOML, W.N, ["other"], mode="resume")
+    with RunReader(p) as run:  # untouched
+        assert run.n_snapshots == 2
+
+
+def test_bad_snapshot_shapes():
+    good = W.make_snapshot(3)
+    kw = {f: getattr(good, f) for f in good.__dataclass_fields__}
+    cases = {
+        "position": np.zeros((7, 3)),
+        "velocity": np.zeros((6, 2)),
+        "angular_velocity": np.zeros((7, 1)),
+        "box": np.zeros(3),
+        "contact_pairs": np.zeros((3, 3), dtype=int),
+        "contact_normal_force": np.zeros(2),
+        "contact_branch": np.zeros((3,)),
+        "history_displacement": np.zeros((5, 2)),
+    }
+    for name, bad in cases.items():
+        with pytest.raises(ValueError, match=rf"Snapshot\.{name}: shape \(.*expected"):
+            Snapshot(**{**kw, name: bad})
+    with pytest.raises(ValueError, match="kind"):
+        Snapshot(**{**kw, "kind": "other"})
+    with pytest.raises(ValueError, match="i < j"):
+        Snapshot(**{**kw, "contact_pairs": good.contact_pairs[:, ::-1]})
+    with pytest.raises(ValueError, match="out of range"):
+        Snapshot(**{**kw, "contact_pairs": good.contact_pairs + 10})
+
+
+def test_writer_rejects_bad_rows(tmp_path):
+    with RunWriter(tmp_path / "run.h5", W.CONFIG, W.TOML, W.N, W.NAMES) as w:
+        with pytest.raises(ValueError, match="'bogus'"):
+            w.write_load_step({**W.load_row(0, 0), "bogus": 1.0})
+        row = W.load_row(0, 0)
+        del row["mu"]
+        with pytest.raises(ValueError, match="'mu'"):
+            w.write_load_step(row)
+        with pytest.raises(ValueError, match="'steps'"):
+            w.write_load_step({**W.load_row(0, 0), "steps": 1.5})
+        snap = W.make_snapshot(0)
+        with pytest.raises(ValueError, match="controller"):
+            w.write_snapshot(Snapshot(**{**snap.__dict__, "controller": {"p_target": 1.0}}))
+        z = np.zeros((3, 2))
+        with pytest.raises(ValueError, match="particles"):
+            w.write_snapshot(Snapshot(0, 0.0, -1, "periodic", [1, 1], z, z, np.zeros(3), [], [], [], [], [], [],
+                                      {"p_target": 0.0, "strain_rate": 0.0}))
+        assert w.n_snapshots == 0 and w.n_load_steps == 0
+    with RunReader(tmp_path / "run.h5") as run:
+        assert run.n_snapshots == 0 and len(run.load_steps()["index"]) == 0
+
+
+# ------------------------------------------------------------------------------ summary
+
+def test_summary_json_and_table(tmp_path, capsys):
+    p = tmp_path / "run.h5"
+    _write(p, 6)
+    assert summary_command(str(p), as_json=True) == 0
+    lines = capsys.readouterr().out.splitlines()
+    rows = [json.loads(x) for x in lines]
+    assert len(rows) == 3
+    assert set(rows[0]) == set(LOAD_STEP_COLUMNS)
+    assert [r["index"] for r in rows] == [0, 1, 2]
+    assert [r["equilibrated"] for r in rows] == [False, True, False]
+    assert rows[1]["p_ext"] == 1.5 and rows[1]["steps"] == 1001 and isinstance(rows[1]["steps"], int)
+    assert summary_command(str(p), as_json=False) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "3 load steps" in out[0]
+    header, body = out[1], out[2:]
+    assert len(body) == 3 and "p_ext" in header and "equilibrated" in header
+    assert len({len(x) for x in [header, *body]}) == 1  # aligned
+
+
+def test_summary_cli_and_nan(tmp_path):
+    p = tmp_path / "run.h5"
+    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES) as w:
+        w.write_snapshot(W.make_snapshot(0))
+        w.write_load_step({**W.load_row(0, 0), "mu": float("nan")})
+    r = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "summary", str(p), "--json"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    row = json.loads(r.stdout.splitlines()[0])
+    assert row["mu"] is None  # NaN is not valid JSON
+    r = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "summary", str(tmp_path / "nope.h5")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "nope.h5" in r.stderr
