@@ -33,10 +33,12 @@ load-step rows are dropped either way. This module never imports taichi.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import os
 import sys
+import struct
 import tempfile
 import time as _time
 from dataclasses import dataclass, field
@@ -45,6 +47,11 @@ from typing import Any, Iterable
 
 import h5py
 import numpy as np
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX
+    fcntl = None
 
 from . import __version__
 
@@ -287,10 +294,50 @@ def _fapl() -> h5py.h5p.PropFAID:
     return fapl
 
 
-def _open_swmr_write(path: Path) -> h5py.File:
+def _open_swmr_write(path: Path, wait_s: float = 5.0) -> h5py.File:
     """Open an existing file directly in SWMR-write mode (never in plain write mode)."""
-    fid = h5py.h5f.open(os.fsencode(path), h5py.h5f.ACC_RDWR | h5py.h5f.ACC_SWMR_WRITE, _fapl())
-    return h5py.File(fid)
+    deadline = _time.monotonic() + wait_s
+    while True:
+        try:
+            fid = h5py.h5f.open(os.fsencode(path), h5py.h5f.ACC_RDWR | h5py.h5f.ACC_SWMR_WRITE, _fapl())
+            return h5py.File(fid)
+        except OSError as exc:
+            # "unable to lock file": another process (an HDF5 tool, a locking reader) has it open
+            if "lock" not in str(exc) or _time.monotonic() > deadline:
+                raise
+            _time.sleep(0.05)
+
+
+# --- liveness lock: a writer holds an OFD write lock on its run file (Linux; independent of the
+# flock() locks HDF5 itself uses), released by the kernel when the writer dies, even by kill -9.
+
+def _ofd_lock(fd: int) -> bool:
+    """Try to take a non-blocking whole-file write lock on ``fd``; False if another holds one."""
+    cmd = getattr(fcntl, "F_OFD_SETLK", None) if fcntl is not None else None
+    if cmd is None:  # no OFD locks on this platform: no live-writer detection
+        return True
+    arg = struct.pack("@hhqqi4x", fcntl.F_WRLCK, os.SEEK_SET, 0, 0, 0)
+    try:
+        fcntl.fcntl(fd, cmd, arg)
+        return True
+    except OSError as exc:
+        if exc.errno in (errno.EAGAIN, errno.EACCES):
+            return False
+        return True  # locking unsupported here (some network file systems): do not block
+
+
+def _take_writer_lock(path: Path) -> int:
+    fd = os.open(path, os.O_RDWR)
+    if not _ofd_lock(fd):
+        os.close(fd)
+        raise RunFileError(f"run file {path} is being written by another live process "
+                           f"(stop it before resuming or overwriting this run)")
+    return fd
+
+
+def _check_not_live(path: Path) -> None:
+    with contextlib.suppress(FileNotFoundError, PermissionError, IsADirectoryError):
+        os.close(_take_writer_lock(path))
 
 
 def _is_flags_error(exc: OSError) -> bool:
@@ -307,7 +354,7 @@ def _open_read(path: Path) -> h5py.File:
         raise RunFileError(f"run file {path} is a directory")
     # probe with a plain read open first: a SWMR read open skips HDF5's truncation check
     try:
-        h5py.File(path, "r").close()
+        h5py.File(path, "r", locking=False).close()
     except OSError as exc:
         if not _is_flags_error(exc):  # flags set = a live or killed SWMR writer: read via SWMR
             raise RunFileError(f"cannot read run file {path}: not a readable HDF5 file "
@@ -315,7 +362,7 @@ def _open_read(path: Path) -> h5py.File:
     last = ""
     for _ in range(20):
         try:
-            return h5py.File(path, "r", swmr=True)
+            return h5py.File(path, "r", swmr=True, locking=False)
         except OSError as exc:
             last = str(exc)
         # e.g. a non-SWMR writer holds it: retry briefly, then give up
@@ -404,33 +451,49 @@ def _copy_attrs(src, dst) -> None:
         dst.attrs[k] = v
 
 
-def _rewrite_clean(path: Path) -> None:
-    """Replace a killed writer's file (status flags set) by a clean copy of its complete content."""
+def _rewrite_clean(path: Path) -> tuple[h5py.File, int]:
+    """Replace a killed writer's file (status flags set) by a clean copy of its complete content.
+
+    The copy is built in a temporary file of the same directory, put in SWMR-write mode and
+    locked, then moved over ``path``; returns the open handle and its lock fd.
+    """
     tmp = _temp_path(path, "recover")
+    dst = None
+    fd = -1
     try:
-        with h5py.File(path, "r", swmr=True) as src:
+        dst = h5py.File(tmp, "w", libver=("v110", "latest"))
+        with h5py.File(path, "r", swmr=True, locking=False) as src:
             _check_schema(src, path)
             lengths = _consistent_lengths(src, refresh=True)
-            with h5py.File(tmp, "w", libver=("v110", "latest")) as dst:
-                _copy_attrs(src, dst)
-                for gname in ("config", "snapshots", "load_steps"):
-                    sg, dg = src[gname], dst.create_group(gname)
-                    _copy_attrs(sg, dg)
-                    for name, sd in sg.items():
-                        n = lengths[f"{gname}/{name}"]
-                        dd = dg.create_dataset(name, shape=(n,) + sd.shape[1:], maxshape=sd.maxshape,
-                                               chunks=sd.chunks, dtype=sd.dtype,
-                                               compression=sd.compression,
-                                               compression_opts=sd.compression_opts)
-                        _copy_attrs(sd, dd)
-                        step = max(1, (64 << 20) // max(1, sd.dtype.itemsize * int(np.prod(sd.shape[1:], dtype=np.int64))))
-                        for a in range(0, n, step):
-                            b = min(n, a + step)
-                            dd[a:b] = sd[a:b]
+            _copy_attrs(src, dst)
+            for gname in ("config", "snapshots", "load_steps"):
+                sg, dg = src[gname], dst.create_group(gname)
+                _copy_attrs(sg, dg)
+                for name, sd in sg.items():
+                    n = lengths[f"{gname}/{name}"]
+                    dd = dg.create_dataset(name, shape=(n,) + sd.shape[1:], maxshape=sd.maxshape,
+                                           chunks=sd.chunks, dtype=sd.dtype,
+                                           compression=sd.compression,
+                                           compression_opts=sd.compression_opts)
+                    _copy_attrs(sd, dd)
+                    row_bytes = sd.dtype.itemsize * max(1, int(np.prod(sd.shape[1:], dtype=np.int64)))
+                    step = max(1, (64 << 20) // row_bytes)
+                    for i in range(0, n, step):
+                        j = min(n, i + step)
+                        dd[i:j] = sd[i:j]
+        dst.swmr_mode = True
+        dst.flush()
         _fsync(tmp)
+        fd = _take_writer_lock(tmp)
         os.replace(tmp, path)
         _fsync_dir(path.parent)
+        return dst, fd
     except BaseException:
+        if dst is not None:
+            with contextlib.suppress(Exception):
+                dst.close()
+        if fd >= 0:
+            os.close(fd)
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
@@ -457,12 +520,14 @@ def check_output_path(path: str | os.PathLike, mode: str = "new") -> Path:
                                     f"(start a new run without --resume)")
         with _open_read(path) as f:
             _check_schema(f, path)
+        _check_not_live(path)
     elif path.exists():
         if path.is_dir():
             raise FileExistsError(f"run file {path} exists and is a directory")
         if mode == "new":
             raise FileExistsError(f"run file {path} already exists: use --resume to continue it "
                                   f"or --overwrite to replace it")
+        _check_not_live(path)
     parent = path.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -546,11 +611,11 @@ class RunWriter:
         if len(set(self.controller_names)) != len(self.controller_names):
             raise ValueError(f"duplicate controller names: {self.controller_names}")
         self._f: h5py.File | None = None
+        self._lock_fd = -1
         if mode == "resume":
             self._f = self._open_resume()
         else:
-            self._create(config, config_toml)
-            self._f = _open_swmr_write(self.path)
+            self._f = self._create(config, config_toml)
         snaps = self._f["snapshots"]
         self._snaps = snaps
         self._loads = self._f["load_steps"]
@@ -560,18 +625,35 @@ class RunWriter:
         self._ns = self._loads[_LOAD_STEP_LAST].shape[0]
 
     # -- opening ---------------------------------------------------------------------------
-    def _create(self, config: dict, config_toml: str) -> None:
+    def _create(self, config: dict, config_toml: str) -> h5py.File:
+        # built complete in a temporary file, switched to SWMR mode, then moved into place: a
+        # reader never sees a half-created file nor a file open in plain (non-SWMR) write mode
         tmp = _temp_path(self.path, "new")
+        f = None
         try:
-            with h5py.File(tmp, "w", libver=("v110", "latest")) as f:
-                _create_structure(f, config, config_toml, self.n_particles, self.controller_names)
+            f = h5py.File(tmp, "w", libver=("v110", "latest"))
+            _create_structure(f, config, config_toml, self.n_particles, self.controller_names)
+            f.swmr_mode = True
+            f.flush()
             _fsync(tmp)
+            self._lock_fd = _take_writer_lock(tmp)
             os.replace(tmp, self.path)
             _fsync_dir(self.path.parent)
+            return f
         except BaseException:
+            if f is not None:
+                with contextlib.suppress(Exception):
+                    f.close()
+            self._release_lock()
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
             raise
+
+    def _release_lock(self) -> None:
+        if self._lock_fd >= 0:
+            with contextlib.suppress(OSError):
+                os.close(self._lock_fd)
+            self._lock_fd = -1
 
     def _check_resume(self, f: h5py.File) -> None:
         _check_schema(f, self.path)
@@ -587,26 +669,32 @@ class RunWriter:
     def _open_resume(self) -> h5py.File:
         with _open_read(self.path) as f:
             self._check_resume(f)
+        self._lock_fd = _take_writer_lock(self.path)  # refuses while a live writer has it
+        f = None
         try:
-            f = _open_swmr_write(self.path)
-        except OSError as exc:
-            if not _is_flags_error(exc):
-                raise RunFileError(f"cannot open run file {self.path} for writing: {exc}") from exc
-            _rewrite_clean(self.path)  # killed writer: status flags set
-            f = _open_swmr_write(self.path)
-        try:
+            try:
+                f = _open_swmr_write(self.path)
+            except OSError as exc:
+                if not _is_flags_error(exc):
+                    raise RunFileError(f"cannot open run file {self.path} for writing: {exc}") from exc
+                # killed writer: status flags set; rewrite a clean copy (drops partial data)
+                f, fd = _rewrite_clean(self.path)
+                self._release_lock()
+                self._lock_fd = fd
             self._check_resume(f)
-            lengths = _consistent_lengths(f)
-            for key, n in lengths.items():
+            for key, n in _consistent_lengths(f).items():
                 ds = f[key]
                 if ds.shape[0] != n:
                     ds.resize(n, axis=0)
                     ds.flush()
             f.flush()
+            return f
         except BaseException:
-            f.close()
+            if f is not None:
+                with contextlib.suppress(Exception):
+                    f.close()
+            self._release_lock()
             raise
-        return f
 
     # -- context manager -------------------------------------------------------------------
     def __enter__(self) -> RunWriter:
@@ -621,6 +709,7 @@ class RunWriter:
                 self._f.flush()
             self._f.close()
             self._f = None
+        self._release_lock()
 
     def __del__(self) -> None:  # pragma: no cover
         with contextlib.suppress(Exception):
