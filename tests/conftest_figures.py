@@ -1,0 +1,97 @@
+"""Small seeded run files (and their cells) for the figure and report tests.
+
+Imported explicitly by tests/test_figures.py and tests/test_report.py (not a pytest conftest).
+Run files are written with ``taichi_dem.snapshot.RunWriter`` from a seeded packing
+(``taichi_dem.packings.jammed_packing``) with made-up load-step rows: the box shrinks a little
+per step and a decreasing fraction of the contacts is removed, so cells get smaller and more
+numerous with the step, like in the paper.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from taichi_dem.packings import jammed_packing
+from taichi_dem.snapshot import LOAD_STEP_COLUMNS, RunWriter, Snapshot
+
+RADIUS = 1.0e-6
+NAMES = ["p_target"]
+
+
+def make_run_file(path, mu: float = 0.5, n_steps: int = 4, n: int = 300, seed: int = 0,
+                  with_cells: bool = True) -> str:
+    x0, box0, pairs0, _ = jammed_packing(n, seed=seed, radius=RADIUS)
+    x0 = x0 / 1.0  # packings use radius=RADIUS directly
+    n_disc = len(x0)
+    config = {"physics": {"radius": RADIUS, "mu": mu}, "system": {"n": n_disc}}
+    toml = f"[physics]\nradius = {RADIUS}\nmu = {mu}\n\n[system]\nn = {n_disc}\n"
+    rng = np.random.default_rng(seed + 1)
+    with RunWriter(path, config, toml, n_disc, NAMES) as w:
+        for i in range(n_steps):
+            f = 1.0 - 0.004 * i
+            box = box0 * f
+            x = x0 * f
+            keep = rng.random(len(pairs0)) >= 0.25 * (n_steps - 1 - i) / max(n_steps - 1, 1)
+            pr = pairs0[keep]
+            d = x[pr[:, 1]] - x[pr[:, 0]]
+            br = d - box * np.round(d / box)
+            m = len(pr)
+            p_ext = 1e-3 * 2.0 ** i
+            k = w.write_snapshot(Snapshot(
+                step=1000 * (i + 1), time=1e-6 * (i + 1), load_step=i, kind="load_step",
+                box=box, position=x, velocity=np.zeros((n_disc, 2)),
+                angular_velocity=np.zeros(n_disc), contact_pairs=pr,
+                contact_normal_force=rng.lognormal(np.log(1e-9 * (i + 1)), 0.7, m),
+                contact_tangential_force=np.zeros(m), contact_branch=br,
+                history_pairs=np.zeros((0, 2), int), history_displacement=np.zeros((0, 2)),
+                controller={"p_target": p_ext}))
+            z = 2 * m / n_disc
+            row = {c: 0 for c in LOAD_STEP_COLUMNS}
+            row.update(index=i, p_ext=p_ext, P_star=p_ext * 2 * RADIUS / 1e-9,
+                       p=p_ext * (1 + 0.01 * i), sxx=p_ext, syy=p_ext, sxy=0.0,
+                       e=0.6 - 0.05 * i, z=z, z_without_rattlers=z + 0.1,
+                       rattler_fraction=0.02, max_overlap_over_R=0.01, kinetic_energy=1e-20,
+                       equilibrated=1, steps=1000, wall_s=2.0, snapshot=k, mu=mu)
+            w.write_load_step(row)
+    if with_cells:
+        write_cells(path)
+    return os.fspath(path)
+
+
+def write_cells(path) -> None:
+    """The companion cells file via taichi_dem.cellfile when that module exists."""
+    try:
+        from taichi_dem import cellfile
+    except ImportError:
+        return
+    cellfile.cells_command(os.fspath(path), as_json=False, out=None)
+
+
+def cells_from_run(path) -> list[dict]:
+    """Per-step cell dicts computed directly with taichi_dem.cells (fallback for load_cells)."""
+    from taichi_dem.cells import find_cells
+    from taichi_dem.snapshot import RunReader
+    out = []
+    with RunReader(path) as run:
+        for i in range(len(run.load_steps()["index"])):
+            s = run.load_step_snapshot(i)
+            res = find_cells(s.position, s.box, s.contact_pairs, radius=run.radius)
+            d = {k: getattr(res, k) for k in ("order", "area", "centroid", "second_moment",
+                                                "aspect_ratio", "orientation", "members",
+                                                "member_offsets")}
+            d.update(res.summary())
+            d["area_over_vg"] = res.area_over_vg
+            d["load_step"] = i
+            out.append(d)
+    return out
+
+
+def load_with_cells(path):
+    """figures.load_run, with cells from cells_from_run when no companion file exists."""
+    from taichi_dem.figures import load_run
+    rd = load_run(path)
+    if rd.cells is None:
+        rd.cells = cells_from_run(path)
+    return rd
