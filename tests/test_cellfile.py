@@ -1,0 +1,113 @@
+"""Cells companion file: written from a real run file (snapshot.RunWriter), read back, JSON."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from taichi_dem import packings as P
+from taichi_dem.cellfile import MissingDataError, cells_command, cells_path, load_cells
+from taichi_dem.cells import find_cells
+
+snapshot = pytest.importorskip("taichi_dem.snapshot")
+
+
+def _snap(x, box, pairs, k):
+    m, n = len(pairs), len(x)
+    return snapshot.Snapshot(step=k, time=0.1 * k, load_step=k, kind="load_step", box=box,
+                             position=x, velocity=np.zeros((n, 2)), angular_velocity=np.zeros(n),
+                             contact_pairs=pairs, contact_normal_force=np.zeros(m),
+                             contact_tangential_force=np.zeros(m), contact_branch=np.zeros((m, 2)),
+                             history_pairs=np.zeros((0, 2), int), history_displacement=np.zeros((0, 2)))
+
+
+def _row(i, snap):
+    row = {c: 0.0 for c in snapshot.LOAD_STEP_COLUMNS}
+    row.update(index=i, snapshot=snap, p_ext=10.0 * (i + 1), equilibrated=1, steps=10)
+    return row
+
+
+def _write_run(path, packings, finish=True):
+    n = len(packings[0][0])
+    w = snapshot.RunWriter(path, {"physics": {"radius": 1.0}}, "", n, [])
+    for k, (x, box, pairs, _) in enumerate(packings):
+        w.write_snapshot(_snap(x, box, pairs, k))
+        w.write_load_step(_row(k, k))
+    if finish:
+        w.close()
+    return w
+
+
+def _packs():
+    x, box, pairs, r = P.jammed_packing(400, seed=1)
+    rng = np.random.default_rng(0)
+    keep = rng.random(len(pairs)) > 0.15            # a looser second load step, same discs
+    return [(x, box, pairs, r), (x, box, pairs[keep], r)]
+
+
+def test_cells_command_writes_and_loads(tmp_path, capsys):
+    run = tmp_path / "run.h5"
+    packs = _packs()
+    _write_run(run, packs)
+    assert cells_command(str(run), as_json=True, out=None) == 0
+    lines = [json.loads(s) for s in capsys.readouterr().out.strip().splitlines()]
+    assert len(lines) == 2
+    for d, (x, box, pairs, r) in zip(lines, packs):
+        ref = find_cells(x, box, pairs, radius=r)
+        for k in ("V", "E", "F", "euler", "non_disc_faces"):
+            assert d[k] == getattr(ref, k) if k != "non_disc_faces" else d[k] == ref.summary()[k]
+        assert d["z"] == pytest.approx(ref.z) and d["c_mean"] == pytest.approx(ref.c_mean)
+        assert abs(d["area_residual"]) < 1e-9 * box.prod()
+        assert d["aspect_ratio_mean"] == pytest.approx(ref.aspect_ratio.mean())
+        assert "fit_alpha" in d and "fit_preferred" in d and "fit_p_value" in d
+    assert lines[0]["p_ext"] == 10.0 and lines[1]["load_step"] == 1
+    with h5py.File(cells_path(run)) as f:
+        assert f.attrs["schema"] == "taichi-dem-cells" and f.attrs["version"] == 1
+        assert f.attrs["source"] == str(run)
+        assert f["summary/z"].shape == (2,)
+    steps = load_cells(run)
+    ref = find_cells(*packs[1][:3], radius=1.0)
+    np.testing.assert_array_equal(steps[1]["order"], ref.order)
+    np.testing.assert_allclose(steps[1]["area"], ref.area)
+    assert steps[1]["members"].size == steps[1]["member_offsets"][-1]
+    assert steps[0]["c_mean"] == pytest.approx(lines[0]["c_mean"])
+
+
+_LIVE = """
+import sys, numpy as np
+sys.path.insert(0, sys.argv[2])
+import test_cellfile as T
+w = T._write_run(sys.argv[1], T._packs()[:1], finish=False)
+print("ready", flush=True)
+sys.stdin.read()       # keep the writer open until the test closes our stdin
+w.close()
+"""
+
+
+def test_run_in_progress_and_out_option(tmp_path, capsys):
+    import subprocess
+    import sys
+    from pathlib import Path
+    run = tmp_path / "live.h5"
+    proc = subprocess.Popen([sys.executable, "-c", _LIVE, str(run), str(Path(__file__).parent)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"     # one step written, writer live
+        out = tmp_path / "elsewhere.cells.h5"
+        assert cells_command(str(run), as_json=False, out=str(out)) == 0
+        assert "1 load steps" in capsys.readouterr().out
+        with h5py.File(out) as f:
+            assert len(f["steps"]) == 1 and f.attrs["n_load_steps"] == 1
+    finally:
+        proc.stdin.close()
+        proc.wait(timeout=30)
+
+
+def test_missing_cells_file_names_command(tmp_path):
+    run = tmp_path / "run.h5"
+    with pytest.raises(MissingDataError, match=r"taichi-dem cells .*run\.h5") as e:
+        load_cells(run)
+    assert isinstance(e.value, FileNotFoundError)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        cells_command(str(run), as_json=False, out=None)
