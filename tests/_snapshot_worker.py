@@ -1,6 +1,7 @@
 """Subprocess helper for tests/test_snapshot.py: a live writer, a live reader, a writer to kill.
 
 usage: python _snapshot_worker.py write PATH N_FRAMES SLEEP_S
+       python _snapshot_worker.py resume PATH N_FRAMES START
        python _snapshot_worker.py read PATH N_FRAMES TIMEOUT_S
        python _snapshot_worker.py killme PATH N_FRAMES      (writes, leaves a partial frame, waits)
 """
@@ -59,13 +60,17 @@ def same(a: Snapshot, b: Snapshot) -> bool:
     return True
 
 
-def write(path: str, n_frames: int, sleep_s: float, mode: str = "new", start: int = 0) -> None:
+def write(path: str, n_frames: int, sleep_s: float, mode: str = "new", start: int = 0,
+          progress: bool = False) -> None:
     with RunWriter(path, CONFIG, TOML, N, NAMES, mode=mode) as w:
         for k in range(start, start + n_frames):
             w.write_snapshot(make_snapshot(k))
             if k % 2:
                 w.write_load_step(load_row(k // 2, k))
-            time.sleep(sleep_s)
+            if progress:
+                print(k + 1, flush=True)
+            if sleep_s:
+                time.sleep(sleep_s)
 
 
 def read(path: str, n_frames: int, timeout_s: float) -> None:
@@ -121,7 +126,9 @@ def killme(path: str, n_frames: int) -> None:
 if __name__ == "__main__":
     cmd, path = sys.argv[1], sys.argv[2]
     if cmd == "write":
-        write(path, int(sys.argv[3]), float(sys.argv[4]))
+        write(path, int(sys.argv[3]), float(sys.argv[4]), progress=True)
+    elif cmd == "resume":
+        write(path, int(sys.argv[3]), 0.0, mode="resume", start=int(sys.argv[4]))
     elif cmd == "read":
         read(path, int(sys.argv[3]), float(sys.argv[4]))
     elif cmd == "killme":

@@ -357,3 +357,63 @@ def test_summary_cli_and_nan(tmp_path):
     r = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "summary", str(tmp_path / "nope.h5")],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "nope.h5" in r.stderr
+
+
+# ------------------------------------------------------------------------------ hardening
+
+def test_kill9_at_random_points_during_writes(tmp_path):
+    """kill -9 lands wherever the writer is (inside a write, between writes); resume is exact."""
+    for trial, after in enumerate((3, 8)):
+        p = tmp_path / f"run{trial}.h5"
+        proc = subprocess.Popen([sys.executable, WORKER, "write", str(p), "100000", "0"], env=ENV,
+                                stdout=subprocess.PIPE, text=True)
+        try:
+            while True:  # wait until the file holds `after` frames
+                line = proc.stdout.readline()
+                assert line, "writer exited early"
+                if int(line) >= after:
+                    break
+        finally:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+        with RunReader(p) as run:
+            n = run.n_snapshots
+            assert n >= after
+            assert all(W.same(run.snapshot(k), W.make_snapshot(k)) for k in range(n))
+        with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume") as w:
+            assert w.n_snapshots == n
+            w.write_snapshot(W.make_snapshot(n))
+        with RunReader(p) as run:
+            assert run.n_snapshots == n + 1
+            assert all(W.same(run.snapshot(k), W.make_snapshot(k)) for k in range(n + 1))
+            ls = run.load_steps()
+            assert list(ls["index"]) == list(range(len(ls["index"])))
+            assert np.all(ls["snapshot"] < n + 1)
+
+
+def test_live_writer_refuses_resume_and_overwrite(tmp_path):
+    p = tmp_path / "run.h5"
+    proc = subprocess.Popen([sys.executable, WORKER, "killme", str(p), "2"], env=ENV,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        for mode in ("resume", "overwrite"):
+            with pytest.raises(RunFileError, match="another live process"):
+                RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode=mode)
+        with RunReader(p) as run:  # reading a live file is fine
+            assert run.n_snapshots == 2
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume") as w:  # dead now: allowed
+        assert w.n_snapshots == 2
+
+
+def test_open_reader_does_not_block_resume(tmp_path):
+    p = tmp_path / "run.h5"
+    _write(p, 2)
+    with RunReader(p) as run:
+        assert run.n_snapshots == 2
+        subprocess.run([sys.executable, WORKER, "resume", str(p), "2", "2"], env=ENV, check=True, timeout=60)
+        assert run.n_snapshots == 4  # the reader follows the resumed writer (SWMR refresh)
+        assert W.same(run.snapshot(3), W.make_snapshot(3))
