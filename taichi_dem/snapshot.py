@@ -335,6 +335,24 @@ def _take_writer_lock(path: Path) -> int:
     return fd
 
 
+def _remove_stale_temps(path: Path) -> None:
+    """Delete temporary files left by a writer killed while creating or recovering ``path``."""
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        try:
+            fd = os.open(tmp, os.O_RDWR)
+        except OSError:
+            continue
+        try:
+            # locked = a live writer is about to move it into place; a tmp with no lock that is
+            # seconds old is being built right now: leave both alone
+            if _ofd_lock(fd) and _time.time() - tmp.stat().st_mtime > 60:
+                tmp.unlink()
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+
+
 def _check_not_live(path: Path) -> None:
     with contextlib.suppress(FileNotFoundError, PermissionError, IsADirectoryError):
         os.close(_take_writer_lock(path))
@@ -670,6 +688,7 @@ class RunWriter:
         with _open_read(self.path) as f:
             self._check_resume(f)
         self._lock_fd = _take_writer_lock(self.path)  # refuses while a live writer has it
+        _remove_stale_temps(self.path)
         f = None
         try:
             try:

@@ -162,6 +162,9 @@ def test_kill9_then_resume(tmp_path):
         assert run.n_snapshots == 5 and len(run.load_steps()["index"]) == 2
         assert W.same(run.last_snapshot(), W.make_snapshot(4))
     check_output_path(p, "resume")
+    stale = tmp_path / ".run.h5.abc.recover.tmp"  # as left by a writer killed while recovering
+    stale.write_bytes(b"partial")
+    os.utime(stale, (1e9, 1e9))
     with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume") as w:
         assert w.n_snapshots == 5 and w.n_load_steps == 2
         for k in range(5, 8):
