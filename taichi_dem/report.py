@@ -1,0 +1,172 @@
+"""``taichi-dem report RUN.h5 [RUN2.h5 ...] --out REPORT.html``: one self-contained HTML page.
+
+Contents: run metadata (config TOML, schema/package version, wall time, steps/s), a per-step
+table for each run (p, P*, e, z̄, c̄, ⟨b/a⟩ and the power-law vs exponential fit of
+P(v_c/v_g)), and every figure of :mod:`taichi_dem.figures` embedded as base64 PNG.  Cell
+columns and figures need the cells companion file (``taichi-dem cells RUN.h5``); without it the
+page says so and shows the rest.  The page is written atomically (temp file + os.replace).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from . import __version__
+from .figures import FIGURES, RunData, cell_arrays, load_run, make_figures, size_fits
+
+_CSS = """body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em;color:#222}
+table{border-collapse:collapse;font-size:13px;margin:0.5em 0}
+td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}th{background:#eee}
+pre{background:#f6f6f6;padding:0.5em;font-size:12px;overflow-x:auto}
+figure{display:inline-block;margin:0.5em;vertical-align:top}
+figure img{max-width:520px;border:1px solid #ddd}.warn{color:#a40}"""
+
+
+def _fmt(v, nd=4) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, str):
+        return html.escape(v)
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return html.escape(str(v))
+    if not math.isfinite(f):
+        return "–"
+    if f == int(f) and abs(f) < 1e6 and not isinstance(v, float):
+        return str(int(f))
+    return f"{f:.{nd}g}"
+
+
+def step_table(run: RunData) -> tuple[list[str], list[list]]:
+    """Header and rows of the per-step table of one run."""
+    head = ["step", "p_ext (N/m)", "p (N/m)", "P*", "e", "z̄ (all)", "z̄ (no rattlers)",
+            "equilibrated", "c̄", "2z̄/(z̄−2)", "⟨b/a⟩", "cells", "α (power law)",
+            "λ (exponential)", "LLR norm.", "preferred"]
+    s = run.steps
+    cells = {}
+    for j, d in enumerate(run.cells or []):
+        cells[int(d.get("load_step", j))] = d
+    rows = []
+    for i in range(run.n_steps):
+        def col(name):
+            a = s.get(name)
+            return a[i] if a is not None and i < len(a) else None
+        row = [int(col("index")) + 1 if col("index") is not None else i + 1, col("p_ext"),
+               col("p"), col("P_star"), col("e"), col("z"), col("z_without_rattlers"),
+               "yes" if col("equilibrated") else "no"]
+        d = cells.get(int(col("index")) if col("index") is not None else i)
+        if d is None:
+            row += [None] * 8
+        else:
+            ca = cell_arrays(d, run.radius)
+            z = ca["z"]
+            if "fit_alpha" in d:
+                fit = {"alpha": d.get("fit_alpha"), "lambda": d.get("fit_lam"),
+                       "R_norm": d.get("fit_llr_normalized"),
+                       "favoured": str(d.get("fit_preferred", "–")).replace("_", " ")}
+            else:
+                fit = size_fits(ca["v"])
+            ba = d.get("aspect_ratio_mean", np.nanmean(ca["ba"]) if ca["ba"].size else None)
+            row += [ca["c_mean"], 2 * z / (z - 2) if z and z > 2 else None, ba,
+                    int(ca["order"].size), fit["alpha"], fit["lambda"], fit["R_norm"],
+                    fit["favoured"]]
+        rows.append(row)
+    return head, rows
+
+
+def _html_table(head, rows) -> str:
+    h = "".join(f"<th>{html.escape(x)}</th>" for x in head)
+    body = "".join("<tr>" + "".join(f"<td>{_fmt(v)}</td>" for v in r) + "</tr>" for r in rows)
+    return f"<table><tr>{h}</tr>{body}</table>"
+
+
+def _metadata(run: RunData) -> str:
+    s = run.steps
+    wall = float(np.nansum(s["wall_s"])) if "wall_s" in s and len(s["wall_s"]) else float("nan")
+    nsteps = float(np.nansum(s["steps"])) if "steps" in s and len(s["steps"]) else float("nan")
+    rate = nsteps / wall if wall and wall > 0 else float("nan")
+    items = [("file", run.path), ("label", run.label), ("run-file schema version", run.version),
+             ("particles", run.n_particles), ("disc radius R (m)", run.radius),
+             ("load steps recorded", run.n_steps), ("snapshots", run.n_snapshots),
+             ("wall time of the load steps (s)", wall), ("time steps", nsteps),
+             ("steps/s", rate),
+             ("cells", "yes" if run.cells else (run.cells_error or "no"))]
+    tab = "<table>" + "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
+                              f"<td style='text-align:left'>{_fmt(v, 6)}</td></tr>"
+                              for k, v in items) + "</table>"
+    toml = run.config_toml or repr(run.config)
+    return tab + f"<details><summary>config</summary><pre>{html.escape(toml)}</pre></details>"
+
+
+def _img(path: str) -> str:
+    with open(path, "rb") as fh:
+        b64 = base64.b64encode(fh.read()).decode("ascii")
+    name = os.path.basename(path)
+    return (f"<figure><img alt='{html.escape(name)}' src='data:image/png;base64,{b64}'>"
+            f"<figcaption>{html.escape(name)}</figcaption></figure>")
+
+
+def build_report(paths: list[str], out: str, log=print) -> str:
+    """Write the HTML report for the run files ``paths`` to ``out``; returns ``out``."""
+    t0 = time.time()
+    runs = [load_run(p) for p in paths]
+    msgs: list[str] = []
+
+    def collect(m):
+        msgs.append(m)
+        log(m)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        figs = make_figures(runs, tmp, pdf=False, log=collect)
+        parts = [f"<!doctype html><html><head><meta charset='utf-8'>"
+                 f"<title>taichi-dem report</title><style>{_CSS}</style></head><body>",
+                 "<h1>taichi-dem report</h1>",
+                 f"<p>taichi-dem {html.escape(__version__)}, generated "
+                 f"{time.strftime('%Y-%m-%d %H:%M:%S')}; runs: "
+                 + ", ".join(html.escape(r.label) for r in runs) + "</p>"]
+        for r in runs:
+            parts.append(f"<h2>Run {html.escape(r.label)}</h2>")
+            parts.append(_metadata(r))
+            if not r.cells:
+                parts.append(f"<p class='warn'>{html.escape(r.cells_error or 'no cells')}</p>")
+            parts.append("<h3>Per load step</h3>")
+            parts.append(_html_table(*step_table(r)))
+        parts.append("<p>Fits of P(v<sub>c</sub>/v<sub>g</sub>): maximum-likelihood power law "
+                     "(α) and exponential (λ) on the same tail, normalised log-likelihood "
+                     "ratio (&gt; 0 favours the power law).</p>")
+        parts.append("<h2>Figures</h2>")
+        for name in FIGURES:
+            for p in figs.get(name, []):
+                if p.endswith(".png"):
+                    parts.append(_img(p))
+        if msgs:
+            parts.append("<h3>Notes</h3><ul>" + "".join(f"<li>{html.escape(m)}</li>"
+                                                       for m in msgs) + "</ul>")
+        parts.append(f"<p>report built in {time.time() - t0:.1f} s</p></body></html>")
+    text = "\n".join(parts)
+    d = os.path.dirname(os.path.abspath(out))
+    os.makedirs(d, exist_ok=True)
+    fd, tmpf = tempfile.mkstemp(prefix=".report.", suffix=".html", dir=d)
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    os.replace(tmpf, out)
+    return out
+
+
+def report_command(paths: list[str], out: str) -> int:
+    """CLI entry: ``taichi-dem report RUN.h5 [RUN2.h5 ...] --out REPORT.html``."""
+    for p in paths:
+        if not os.path.exists(p):
+            raise FileNotFoundError(f"run file {p} does not exist")
+    build_report(list(paths), out, log=lambda m: print(m, file=sys.stderr))
+    print(f"wrote {out}")
+    return 0
