@@ -236,8 +236,10 @@ def _half_edges(pairs: np.ndarray, x: np.ndarray, box: np.ndarray):
     target = np.concatenate([pairs[:, 1], pairs[:, 0]])
     d = np.concatenate([d_e, -d_e])
     # rotation system: half-edges sorted by (origin, angle of branch vector), counter-clockwise
+    # one float sort key origin + angle fraction in [0, 1): cheaper than lexsort; the ~2e-10 rad
+    # resolution left at 1e5 discs is far below the angle between two touching neighbours
     angle = np.arctan2(d[:, 1], d[:, 0])
-    srt = np.lexsort((angle, origin))
+    srt = np.argsort(origin + (angle + np.pi) * (0.999999 / (2 * np.pi)), kind="stable")
     pos = np.empty_like(srt)
     pos[srt] = np.arange(srt.size)
     deg = np.bincount(origin, minlength=x.shape[0])
