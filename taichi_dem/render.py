@@ -494,24 +494,27 @@ def make_animation(out_dir, fps: float = 10.0, max_frames: int = 400,
 
 # ----------------------------------------------------------------------------- benchmark
 def bench_packing(n: int = 9000, n_contacts: int = 18000, seed: int = 0, radius: float = 1e-6):
-    """Seeded dense packing for benchmarks: perturbed triangular lattice, ``n_contacts`` pairs.
-
-    Uses ``taichi_dem.packings`` when it provides a suitable generator, otherwise its own
-    lattice.  Returns ``(position, radius, box, pairs, normal_force, branch)``.
+    """Seeded dense packing for benchmarks: ``taichi_dem.packings.jammed_packing`` (about n
+    discs), its contacts randomly subsampled to at most ``n_contacts``, log-normal forces (5 %
+    tensile).  Returns ``(position, radius, box, pairs, normal_force, branch)``.
     """
     rng = np.random.default_rng(seed)
-    nx = int(round(np.sqrt(n * 2 / np.sqrt(3))))
-    ny = int(np.ceil(n / nx))
-    ny += ny % 2
-    a = 2 * radius * 1.02
-    box = np.array([nx * a, ny * a * np.sqrt(3) / 2])
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
-    pos = np.stack([(i + 0.5 * (j % 2)) * a, j * a * np.sqrt(3) / 2], axis=-1).reshape(-1, 2)
-    pos = pos[rng.permutation(len(pos))[:n]]
-    pos = (pos + rng.normal(scale=0.02 * radius, size=pos.shape)) % box
-    from scipy.spatial import cKDTree
-    tree = cKDTree(pos, boxsize=box)
-    pr = tree.query_pairs(a * 1.1, output_type="ndarray")
+    try:
+        from .packings import jammed_packing
+        # 3 % vacancies: ask for n / 0.97 sites to get about n discs
+        pos, box, pr, _ = jammed_packing(int(round(n / 0.97)), seed=seed, radius=radius)
+    except ImportError:  # pragma: no cover - packings is part of the package
+        nx = int(round(np.sqrt(n * 2 / np.sqrt(3))))
+        ny = int(np.ceil(n / nx))
+        ny += ny % 2
+        a = 2 * radius * 1.02
+        box = np.array([nx * a, ny * a * np.sqrt(3) / 2])
+        i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
+        pos = np.stack([(i + 0.5 * (j % 2)) * a, j * a * np.sqrt(3) / 2], -1).reshape(-1, 2)
+        pos = (pos[rng.permutation(len(pos))[:n]] + rng.normal(scale=0.02 * radius,
+                                                               size=(n, 2))) % box
+        from scipy.spatial import cKDTree
+        pr = cKDTree(pos, boxsize=box).query_pairs(a * 1.1, output_type="ndarray")
     pr = np.sort(pr, axis=1)
     if len(pr) > n_contacts:
         pr = pr[np.sort(rng.choice(len(pr), n_contacts, replace=False))]
