@@ -1,0 +1,40 @@
+"""Taichi initialisation, done explicitly (never at import).
+
+``init`` may be called again with the same settings (no-op) or with new ones (Taichi is reset,
+so every Simulation built before becomes invalid).
+"""
+
+from __future__ import annotations
+
+import taichi as ti
+
+_current: tuple | None = None
+
+
+def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: bool = False) -> None:
+    """Initialise Taichi: arch "cpu" | "cuda" | "vulkan" | "gpu", CPU thread count, f64 | f32."""
+    global _current
+    key = (arch, threads, precision, debug)
+    if _current == key:
+        return
+    archs = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan, "gpu": ti.gpu}
+    if arch not in archs:
+        raise ValueError(f"backend arch = {arch!r}: allowed {sorted(archs)}")
+    if precision not in ("f64", "f32"):
+        raise ValueError(f"precision = {precision!r}: allowed 'f64' or 'f32'")
+    fp = ti.f64 if precision == "f64" else ti.f32
+    kwargs = dict(arch=archs[arch], default_fp=fp, default_ip=ti.i32, debug=debug,
+                  log_level=ti.WARN, offline_cache=True)
+    if arch == "cpu":
+        kwargs["cpu_max_num_threads"] = threads
+    ti.init(**kwargs)
+    _current = key
+
+
+def init_from_config(cfg) -> None:
+    init(cfg.backend.arch, cfg.backend.threads, cfg.numerics.precision)
+
+
+def current() -> tuple | None:
+    """(arch, threads, precision, debug) of the live Taichi runtime, or None."""
+    return _current

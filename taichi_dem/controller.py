@@ -1,0 +1,47 @@
+"""Stress controller: an isotropic servo on the box lengths (the oedometer loading).
+
+Each axis a strains at rate  dL_a/dt / L_a = -clip(gain * (p_ext - sigma_aa) / p_ext, -1, 1) * rate_max,
+so the box shrinks while the internal stress (contact + DLVO pairs, i.e. including the attractive
+"agglomeration stress", plus the kinetic part) is below the external pressure and grows above it.
+The cap keeps the loading quasi-static: the inertial number I = rate * sqrt(m / p_ext) stays below
+``controller.max_inertial_number`` (physics notes §4), i.e. rate_max = I_max sqrt(p_ext / m).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import taichi as ti
+
+
+@ti.func
+def servo_rate(sigma, p_ext, gain, rate_max):
+    """Box strain rate (1/s) of one axis from its stress sigma (N/m) and the target p_ext (N/m)."""
+    err = gain * (p_ext - sigma) / p_ext
+    err = ti.min(ti.max(err, -1.0), 1.0)
+    return -err * rate_max
+
+
+def servo_rate_np(sigma, p_ext, gain, rate_max):
+    """Numpy twin of :func:`servo_rate`."""
+    err = np.clip(gain * (p_ext - np.asarray(sigma, float)) / p_ext, -1.0, 1.0)
+    return -err * rate_max
+
+
+def rate_cap(p_ext: float, mass: float, max_inertial_number: float) -> float:
+    """rate_max = I_max sqrt(p_ext / m) (1/s) for p_ext in N/m and the disc mass m in kg."""
+    if p_ext <= 0 or mass <= 0:
+        raise ValueError(f"rate_cap: p_ext = {p_ext!r} N/m and mass = {mass!r} kg must be > 0")
+    return max_inertial_number * math.sqrt(p_ext / mass)
+
+
+def pressure_program(cfg, pull_off: float) -> list[float]:
+    """External pressures (N/m) of the load steps: [loading] pressure, or P_star * F0 / (2R)."""
+    ld = cfg.loading
+    if ld.pressure:
+        return list(ld.pressure)
+    if pull_off <= 0:
+        raise ValueError("[loading] P_star needs the DLVO pull-off force F0 > 0 (physics.dlvo = "
+                         "true); for a cohesionless scene give [loading] pressure in N/m")
+    return [p * pull_off / (2 * cfg.physics.radius) for p in ld.P_star]

@@ -1,0 +1,766 @@
+"""The Simulation: Taichi fields and kernels of the cohesive-disc DEM in a periodic box.
+
+Order of one step (velocity Verlet, dt from the Model):
+
+1. ``kick_drift`` (per disc): v += dt/2 F/m, w += dt/2 T/I; x <- (x + v dt) * s, with
+   s = 1 + rate dt the affine box scaling of this step (homogeneous remapping; v is the
+   peculiar velocity); wrap x into the new box.
+2. ``pair_forces`` (per listed pair, i < j): minimum-image branch, gap h = r - 2R; DLVO (eq. 1,
+   capped at a_c, switched off smoothly at h_cut) plus, for h < 0, the normal spring-dashpot and
+   the tangential spring-dashpot-slider with per-pair history (relative velocity includes the
+   affine part rate * branch). Each pair writes its force on i and its torque into the pair
+   buffer (no atomics).
+3. ``gather`` (per disc): sums the forces of its pairs from the pair buffer in a fixed order
+   (atomic-free, deterministic); v += dt/2 F/m, w += dt/2 T/I; NaN / speed guards; predicts the
+   next step's displacement since the last list build and raises the rebuild flag if the skin
+   would be used up.
+4. ``end_of_step`` (serial): box *= s, step and time counters; every ``controller.interval``
+   steps the stress tensor, kinetic energy, the stress servo (``controller.py``) and the
+   equilibrium counter.
+
+Steps run inside one kernel call per chunk: with 1 CPU thread a serial loop over steps (no
+per-step launch cost), with more threads one kernel call per step whose loops are parallel. A
+chunk ends at its step count, when the neighbour list must be rebuilt, on an error, or (if asked)
+when the equilibrium criteria have held for a window. Both modes give bitwise identical results.
+
+Static parameters live in the :class:`~taichi_dem.model.Model`; terms switched off there (DLVO,
+tangential contact, rotation) are compiled out with ``ti.static``.
+"""
+
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import taichi as ti
+
+from . import backend, grid
+from .config import Config
+from .controller import servo_rate
+from .forces import (dlvo_force, dlvo_force_tabulated, dlvo_table_np, normal_contact_force,
+                     tangential_force)
+from .model import Model, build_model
+
+STOP_REBUILD = 1
+STOP_ERROR = 2
+STOP_CALM = 4
+
+ERR_NAN = 1
+ERR_OVERLAP = 2
+ERR_SPEED = 3
+_ERR_TEXT = {
+    ERR_NAN: "a position or velocity became NaN",
+    ERR_OVERLAP: "an overlap exceeded numerics.max_overlap",
+    ERR_SPEED: "a disc moved more than 0.05 R in one step (the integration is unstable)",
+}
+
+
+class SimulationError(RuntimeError):
+    """The run blew up or broke an invariant; ``state`` holds the last good state (numpy)."""
+
+    def __init__(self, message: str, state: dict | None = None):
+        super().__init__(message)
+        self.state = state
+
+
+@dataclass
+class Contacts:
+    """Touching pairs (gap h < 0) with original disc ids i < j (numpy arrays)."""
+
+    pairs: np.ndarray  # (M, 2) int64
+    normal_force: np.ndarray  # (M,) N, total normal force (contact + DLVO), positive repulsive
+    tangential_force: np.ndarray  # (M,) N, force on i along t = (-n_y, n_x)
+    branch: np.ndarray  # (M, 2) m, minimum-image x_j - x_i
+
+
+@ti.data_oriented
+class PairBuffer:
+    """Fixed-capacity per-pair storage; replaced by a larger one when the list overflows."""
+
+    def __init__(self, capacity: int, fp):
+        self.capacity = int(capacity)
+        c = self.capacity
+        self.pair_i = ti.field(ti.i32, c)  # first disc (internal index)
+        self.pair_j = ti.field(ti.i32, c)  # second disc, j > i
+        self.xi = ti.field(fp, c)  # tangential spring stretch along t, m
+        self.force = ti.Vector.field(2, fp, c)  # force on i, N
+        self.torque = ti.field(fp, c)  # R f_t: torque on both discs, N m
+        self.fn = ti.field(fp, c)  # total normal force, N (positive repulsive)
+        self.ft = ti.field(fp, c)  # tangential force on i along t, N
+        self.jlist = ti.field(ti.i32, c)  # pair ids grouped by their second disc
+        self.old_j = ti.field(ti.i32, c)  # the previous list (for history transfer)
+        self.old_xi = ti.field(fp, c)
+
+
+@ti.data_oriented
+class Simulation:
+    """N equal discs in a doubly periodic box that can change size (see module docstring).
+
+    ``position`` (N, 2) m inside [0, Lx) x [0, Ly), ``box`` (Lx, Ly) m, optional ``velocity``
+    (N, 2) m/s and ``angular_velocity`` (N,) rad/s. Taichi must be initialised first
+    (:func:`taichi_dem.backend.init`).
+    """
+
+    def __init__(self, cfg: Config, position, box, velocity=None, angular_velocity=None,
+                 model: Model | None = None, *, warn=print):
+        if backend.current() is None:
+            raise RuntimeError("Taichi is not initialised: call taichi_dem.backend.init(...) first")
+        self.cfg = cfg
+        self.model = m = model or build_model(cfg, warn=warn)
+        position = np.asarray(position, dtype=np.float64)
+        self.n = n = int(position.shape[0])
+        if position.shape != (n, 2) or n < 2:
+            raise ValueError(f"position has shape {position.shape}: need (N, 2) with N >= 2")
+        self.threads = cfg.backend.threads
+        self.fp = ti.f64 if cfg.numerics.precision == "f64" else ti.f32
+        fp = self.fp
+        self.dt = self.model.dt
+        self.interval = cfg.controller.interval
+        self.window = cfg.loading.window
+        self.sort_every = cfg.numerics.sort_every
+        self.chunk = cfg.numerics.chunk
+        # particle state
+        self.position = ti.Vector.field(2, fp, n)  # m
+        self.velocity = ti.Vector.field(2, fp, n)  # m/s (peculiar)
+        self.omega = ti.field(fp, n)  # rad/s
+        self.force = ti.Vector.field(2, fp, n)  # N
+        self.torque = ti.field(fp, n)  # N m
+        self.x_ref = ti.Vector.field(2, fp, n)  # position at the last list build, m
+        self.particle_id = ti.field(ti.i32, n)  # original id of internal slot
+        self.old_of_new = ti.field(ti.i32, n)
+        self._good_x = ti.Vector.field(2, fp, n)  # state at the start of the current chunk
+        self._good_v = ti.Vector.field(2, fp, n)
+        self._good_w = ti.field(fp, n)
+        self._good_id = ti.field(ti.i32, n)
+        self._good_box = ti.Vector.field(2, fp, ())
+        self._good_step = ti.field(ti.i64, ())
+        self._good_time = ti.field(ti.f64, ())
+        self._tmp_v = ti.Vector.field(2, fp, n)
+        self._tmp_s = ti.field(fp, n)
+        self._tmp_i = ti.field(ti.i32, n)
+        self.pair_start = ti.field(ti.i32, n + 1)
+        self.old_start = ti.field(ti.i32, n + 1)
+        self.jstart = ti.field(ti.i32, n + 1)
+        self.jcursor = ti.field(ti.i32, n)
+        # box and global scalars
+        self.box = ti.Vector.field(2, fp, ())  # (Lx, Ly), m
+        self.box_ref = ti.Vector.field(2, fp, ())  # box at the last list build, m
+        self.rate = ti.Vector.field(2, fp, ())  # box strain rate dL/L/dt, 1/s
+        self.stress = ti.Vector.field(3, ti.f64, ())  # (sxx, syy, sxy), N/m, compressive positive
+        self.kinetic = ti.field(ti.f64, ())  # J
+        self.p_ext = ti.field(ti.f64, ())  # N/m
+        self.rate_max = ti.field(ti.f64, ())  # 1/s
+        self.servo_on = ti.field(ti.i32, ())
+        self.calm = ti.field(ti.i32, ())  # steps the equilibrium criteria have held
+        self.disp_thr2 = ti.field(ti.f64, ())  # squared displacement allowed before rebuild, m^2
+        self.npairs = ti.field(ti.i32, ())
+        self.step = ti.field(ti.i64, ())
+        self.time = ti.field(ti.f64, ())
+        self.stop = ti.field(ti.i32, ())
+        self.err = ti.field(ti.i32, ())
+        self.err_value = ti.field(ti.f64, ())
+        self.err_index = ti.field(ti.i32, ())
+        self.max_overlap_seen = ti.field(ti.f64, ())
+        # grid
+        box = np.asarray(box, dtype=np.float64)
+        self._check_box(box)
+        self.max_cells = tuple(max(1, int(L // self.model.r_list)) for L in box)
+        ncell = self.max_cells[0] * self.max_cells[1]
+        self.cell_of = ti.field(ti.i32, n)
+        self.cell_start = ti.field(ti.i32, ncell + 1)
+        self.cell_cursor = ti.field(ti.i32, ncell + 1)
+        self.cell_items = ti.field(ti.i32, n)
+        md = self.model
+        ntab = max(md.dlvo_table, 1)
+        self.dlvo_table = ti.field(fp, ntab + 1)  # N, DLVO force at h = k h_cut / n
+        self.inv_dh = ntab / md.h_cut if md.h_cut > 0 else 0.0  # 1/m
+        if md.dlvo_table > 0:
+            self.dlvo_table.from_numpy(dlvo_table_np(ntab, md.vdw, md.edl, md.kappa, md.a_c, md.h_on,
+                                                     md.h_cut).astype(self._np_fp))
+        self.pb = PairBuffer(max(64, cfg.numerics.pair_capacity * n), fp)
+        self.rebuilds = 0
+        self.grows = 0
+        self.set_state(position, box, velocity, angular_velocity)
+
+    # ------------------------------------------------------------------ state in and out
+    def _check_box(self, box):
+        if box.shape != (2,) or not np.all(np.isfinite(box)) or np.any(box <= 0):
+            raise ValueError(f"box = {box!r}: need two positive lengths (Lx, Ly) in m")
+        if np.any(box < 2 * self.model.r_list):
+            raise ValueError(
+                f"box = {box.tolist()} m is smaller than 2 r_list = {2 * self.model.r_list:.4g} m "
+                "(cut-off plus skin): minimum-image pairs would not be unique")
+
+    def set_state(self, position, box, velocity=None, angular_velocity=None, history=None,
+                  step: int = 0, time: float = 0.0, rate=(0.0, 0.0)):
+        """Load a state (original id order); ``history`` = (pairs (H,2), displacement (H,2))."""
+        n = self.n
+        position = np.asarray(position, dtype=np.float64)
+        box = np.asarray(box, dtype=np.float64)
+        self._check_box(box)
+        velocity = np.zeros((n, 2)) if velocity is None else np.asarray(velocity, dtype=np.float64)
+        omega = np.zeros(n) if angular_velocity is None else np.asarray(angular_velocity, float)
+        for name, arr, shape in (("position", position, (n, 2)), ("velocity", velocity, (n, 2)),
+                                 ("angular_velocity", omega, (n,))):
+            if arr.shape != shape or not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name}: shape {arr.shape}, need finite values of shape {shape}")
+        position = np.mod(position, box)
+        self.position.from_numpy(position.astype(self._np_fp))
+        self.velocity.from_numpy(velocity.astype(self._np_fp))
+        self.omega.from_numpy(omega.astype(self._np_fp))
+        self.particle_id.from_numpy(np.arange(n, dtype=np.int32))
+        self.box[None] = box.tolist()
+        self.rate[None] = list(rate)
+        self.step[None] = int(step)
+        self.time[None] = float(time)
+        self.stop[None] = 0
+        self.err[None] = 0
+        self.calm[None] = 0
+        # history given in original ids -> "old list" in CSR form so the normal transfer applies
+        self.npairs[None] = 0
+        hp = np.zeros((0, 2), np.int64) if history is None else np.asarray(history[0], np.int64)
+        hd = np.zeros((0, 2)) if history is None else np.asarray(history[1], np.float64)
+        self._load_old_history(hp, hd, position, box)
+        self._rebuild(sort=False, keep_old=True)
+        self._compute_forces(self.pb, 0)
+        self._save_good()
+
+    @property
+    def _np_fp(self):
+        return np.float64 if self.fp == ti.f64 else np.float32
+
+    def _load_old_history(self, pairs, disp, position, box):
+        """Write a tangential history (original ids) as the 'previous list' of the pair buffer."""
+        if len(pairs) == 0:
+            self.old_start.from_numpy(np.zeros(self.n + 1, np.int32))
+            self.old_of_new.from_numpy(np.arange(self.n, dtype=np.int32))
+            return
+        if pairs.shape[1:] != (2,) or disp.shape != (len(pairs), 2):
+            raise ValueError(f"history: pairs {pairs.shape} and displacement {disp.shape} must be (H,2)")
+        i = np.minimum(pairs[:, 0], pairs[:, 1])
+        j = np.maximum(pairs[:, 0], pairs[:, 1])
+        d = position[j] - position[i]
+        d -= box * np.round(d / box)
+        nrm = d / np.linalg.norm(d, axis=1, keepdims=True)
+        t = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
+        xi = np.einsum("ij,ij->i", disp, t)
+        order = np.lexsort((j, i))
+        i, j, xi = i[order], j[order], xi[order]
+        if len(i) > self.pb.capacity:
+            md = self.model
+        ntab = max(md.dlvo_table, 1)
+        self.dlvo_table = ti.field(fp, ntab + 1)  # N, DLVO force at h = k h_cut / n
+        self.inv_dh = ntab / md.h_cut if md.h_cut > 0 else 0.0  # 1/m
+        if md.dlvo_table > 0:
+            self.dlvo_table.from_numpy(dlvo_table_np(ntab, md.vdw, md.edl, md.kappa, md.a_c, md.h_on,
+                                                     md.h_cut).astype(self._np_fp))
+        self.pb = PairBuffer(int(1.5 * len(i)), self.fp)
+        start = np.zeros(self.n + 1, np.int64)
+        np.add.at(start, i + 1, 1)
+        self.old_start.from_numpy(np.cumsum(start).astype(np.int32))
+        oj = np.zeros(self.pb.capacity, np.int32)
+        ox = np.zeros(self.pb.capacity, self._np_fp)
+        oj[: len(j)] = j
+        ox[: len(xi)] = xi
+        self.pb.old_j.from_numpy(oj)
+        self.pb.old_xi.from_numpy(ox)
+        self.old_of_new.from_numpy(np.arange(self.n, dtype=np.int32))
+
+    def _order(self):
+        """inverse permutation: internal slot of each original id."""
+        pid = self.particle_id.to_numpy()
+        inv = np.empty_like(pid)
+        inv[pid] = np.arange(self.n, dtype=pid.dtype)
+        return inv
+
+    def state(self) -> dict:
+        """Current state as numpy arrays in original id order (copies)."""
+        inv = self._order()
+        return {
+            "position": self.position.to_numpy().astype(np.float64)[inv],
+            "velocity": self.velocity.to_numpy().astype(np.float64)[inv],
+            "angular_velocity": self.omega.to_numpy().astype(np.float64)[inv],
+            "box": self.box.to_numpy().astype(np.float64),
+            "rate": self.rate.to_numpy().astype(np.float64),
+            "step": int(self.step[None]),
+            "time": float(self.time[None]),
+            "history": self.history(),
+        }
+
+    def _pair_arrays(self):
+        k = int(self.npairs[None])
+        pid = self.particle_id.to_numpy().astype(np.int64)
+        pb = self.pb
+        return (pid[pb.pair_i.to_numpy()[:k]], pid[pb.pair_j.to_numpy()[:k]],
+                pb.fn.to_numpy()[:k].astype(np.float64), pb.ft.to_numpy()[:k].astype(np.float64),
+                pb.xi.to_numpy()[:k].astype(np.float64))
+
+    def history(self) -> tuple[np.ndarray, np.ndarray]:
+        """Tangential history: (pairs (H,2) original ids i<j, stretch vectors (H,2) m)."""
+        i, j, _, _, xi = self._pair_arrays()
+        keep = xi != 0
+        i, j, xi = i[keep], j[keep], xi[keep]
+        swap = i > j
+        xi = np.where(swap, -xi, xi)
+        i, j = np.minimum(i, j), np.maximum(i, j)
+        pos = self.position.to_numpy().astype(np.float64)[self._order()]
+        box = self.box.to_numpy().astype(np.float64)
+        d = pos[j] - pos[i]
+        d -= box * np.round(d / box)
+        nrm = d / np.linalg.norm(d, axis=1, keepdims=True)
+        t = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
+        order = np.lexsort((j, i))
+        return np.stack([i, j], 1)[order], (xi[:, None] * t)[order]
+
+    def contacts(self) -> Contacts:
+        """Touching pairs (gap < 0) with their forces, original ids, sorted by (i, j)."""
+        i, j, fn, ft, _ = self._pair_arrays()
+        pos = self.position.to_numpy().astype(np.float64)[self._order()]
+        box = self.box.to_numpy().astype(np.float64)
+        d = pos[j] - pos[i]
+        d -= box * np.round(d / box)
+        touching = np.einsum("ij,ij->i", d, d) < (2 * self.model.radius) ** 2
+        i, j, fn, ft, d = i[touching], j[touching], fn[touching], ft[touching], d[touching]
+        swap = i > j  # reversing the pair flips the branch and t, not the normal force
+        d = np.where(swap[:, None], -d, d)
+        ft = np.where(swap, -ft, ft)
+        i, j = np.minimum(i, j), np.maximum(i, j)
+        order = np.lexsort((j, i))
+        return Contacts(np.stack([i, j], 1)[order], fn[order], ft[order], d[order])
+
+    def coordination(self) -> np.ndarray:
+        """Number of touching neighbours of each disc (N,), original id order."""
+        c = self.contacts()
+        return np.bincount(c.pairs.ravel(), minlength=self.n)
+
+    def stress_tensor(self) -> np.ndarray:
+        """2D stress (2, 2) N/m, compressive positive: contact + DLVO pairs + kinetic part."""
+        self._measure()
+        s = self.stress.to_numpy()
+        return np.array([[s[0], s[2]], [s[2], s[1]]])
+
+    def pressure(self) -> float:
+        """Mean pressure p = tr(sigma)/2 (N/m)."""
+        return float(np.trace(self.stress_tensor()) / 2)
+
+    def kinetic_energy(self) -> float:
+        """Translational + rotational kinetic energy (J)."""
+        self._measure()
+        return float(self.kinetic[None])
+
+    def void_ratio(self) -> float:
+        """e = (A_box - N pi R^2) / (N pi R^2)."""
+        box = self.box.to_numpy()
+        solid = self.n * math.pi * self.model.radius**2
+        return float((box[0] * box[1] - solid) / solid)
+
+    def max_overlap(self) -> float:
+        """Largest overlap among listed pairs (m), 0 if none touch."""
+        c = self.contacts()
+        if len(c.pairs) == 0:
+            return 0.0
+        return float(2 * self.model.radius - np.sqrt(np.einsum("ij,ij->i", c.branch, c.branch)).min())
+
+    # ------------------------------------------------------------------ driving
+    def set_servo(self, p_ext: float | None, rate_max: float = 0.0):
+        """Stress servo to the external pressure p_ext (N/m) with rate cap (1/s); None = off."""
+        if p_ext is None:
+            self.servo_on[None] = 0
+        else:
+            self.servo_on[None] = 1
+            self.p_ext[None] = float(p_ext)
+            self.rate_max[None] = float(rate_max)
+        self.calm[None] = 0
+
+    def set_rate(self, rate):
+        """Prescribed box strain rate (rx, ry) (1/s) while the servo is off."""
+        self.rate[None] = [float(r) for r in rate]
+
+    def run(self, steps: int, stop_when_calm: bool = False) -> int:
+        """Advance up to ``steps`` steps; returns the number done (fewer if calm was reached)."""
+        done = 0
+        while done < steps:
+            self._save_good()
+            want = min(self.chunk, steps - done)
+            if self.threads == 1:
+                k = self._advance_serial(self.pb, want, int(stop_when_calm))
+            else:
+                k = 0
+                while k < want:
+                    code = self._step_parallel(self.pb, int(stop_when_calm))
+                    k += 1
+                    if code != 0:
+                        break
+            done += k
+            code = int(self.stop[None])
+            if code & STOP_ERROR:
+                self._raise_error()
+            if code & STOP_REBUILD:
+                self._rebuild(sort=(self.rebuilds % self.sort_every == 0))
+            if stop_when_calm and (code & STOP_CALM):
+                break
+            self.stop[None] = 0
+        return done
+
+    def _raise_error(self):
+        code, val, idx = int(self.err[None]), float(self.err_value[None]), int(self.err_index[None])
+        last = self.last_good_state()
+        msg = (f"simulation stopped at step {int(self.step[None])}: {_ERR_TEXT.get(code, code)} "
+               f"(value {val:.4g}, disc/pair {idx}; dt = {self.dt:.4g} s, stability limit "
+               f"{self.model.dt_limit:.4g} s). The last good state (step {last['step']}) is "
+               "attached to this error and kept by the run loop.")
+        raise SimulationError(msg, state=last)
+
+    @ti.kernel
+    def _save_good(self):
+        """Keep the particle state at the start of a chunk (on the device, cheap) for errors."""
+        for i in range(self.n):
+            self._good_x[i] = self.position[i]
+            self._good_v[i] = self.velocity[i]
+            self._good_w[i] = self.omega[i]
+            self._good_id[i] = self.particle_id[i]
+        self._good_box[None] = self.box[None]
+        self._good_step[None] = self.step[None]
+        self._good_time[None] = self.time[None]
+
+    def last_good_state(self) -> dict:
+        """The state saved at the start of the last chunk (original id order, no history)."""
+        pid = self._good_id.to_numpy()
+        inv = np.empty_like(pid)
+        inv[pid] = np.arange(self.n, dtype=pid.dtype)
+        return {
+            "position": self._good_x.to_numpy().astype(np.float64)[inv],
+            "velocity": self._good_v.to_numpy().astype(np.float64)[inv],
+            "angular_velocity": self._good_w.to_numpy().astype(np.float64)[inv],
+            "box": self._good_box.to_numpy().astype(np.float64),
+            "step": int(self._good_step[None]),
+            "time": float(self._good_time[None]),
+        }
+
+    # ------------------------------------------------------------------ neighbour list
+    def _rebuild(self, sort: bool, keep_old: bool = False):
+        """Rebuild the half list; carries tangential history across; grows the buffer if full."""
+        m = self.model
+        if not keep_old:
+            self._copy_to_old(self.pb)
+        box = self.box.to_numpy().astype(np.float64)
+        self._check_box(box)
+        ncx, ncy = grid.grid_shape(box, self.model.r_list, self.max_cells)
+        if sort:
+            grid.bin_discs(self.position, self.box, self.n, ncx, ncy, self.cell_of,
+                           self.cell_start, self.cell_cursor, self.cell_items)
+            self._permute(self.cell_items)
+        elif not keep_old:
+            self._identity_map()
+        grid.bin_discs(self.position, self.box, self.n, ncx, ncy, self.cell_of, self.cell_start,
+                       self.cell_cursor, self.cell_items)
+        while True:
+            total = grid.build_half_list(self.position, self.box, self.n, ncx, ncy, self.model.r_list,
+                                         self.cell_of, self.cell_start, self.cell_items,
+                                         self.pair_start, self.pb.pair_i, self.pb.pair_j,
+                                         self.pb.capacity)
+            if total <= self.pb.capacity:
+                break
+            bigger = PairBuffer(int(total * 1.5) + 64, self.fp)
+            self._copy_old_between(self.pb, bigger)
+            self.pb = bigger
+            self.grows += 1
+        self.npairs[None] = total
+        self._transfer_history(self.pb)
+        self._build_jlist(self.pb)
+        self._reset_reference()
+        self.rebuilds += 1
+
+    @ti.kernel
+    def _copy_to_old(self, pb: ti.template()):
+        for i in range(self.n + 1):
+            self.old_start[i] = self.pair_start[i]
+        for k in range(self.npairs[None]):
+            pb.old_j[k] = pb.pair_j[k]
+            pb.old_xi[k] = pb.xi[k]
+
+    @ti.kernel
+    def _copy_old_between(self, a: ti.template(), b: ti.template()):
+        for k in range(self.old_start[self.n]):
+            b.old_j[k] = a.old_j[k]
+            b.old_xi[k] = a.old_xi[k]
+
+    @ti.kernel
+    def _identity_map(self):
+        for i in range(self.n):
+            self.old_of_new[i] = i
+
+    @ti.kernel
+    def _permute(self, order: ti.template()):
+        """Reorder discs: new slot k takes old slot order[k] (locality: discs sorted by cell)."""
+        for k in range(self.n):
+            self.old_of_new[k] = order[k]
+        for k in range(self.n):
+            self._tmp_v[k] = self.position[order[k]]
+        for k in range(self.n):
+            self.position[k] = self._tmp_v[k]
+        for k in range(self.n):
+            self._tmp_v[k] = self.velocity[order[k]]
+        for k in range(self.n):
+            self.velocity[k] = self._tmp_v[k]
+        for k in range(self.n):
+            self._tmp_v[k] = self.force[order[k]]
+        for k in range(self.n):
+            self.force[k] = self._tmp_v[k]
+        for k in range(self.n):
+            self._tmp_s[k] = self.omega[order[k]]
+        for k in range(self.n):
+            self.omega[k] = self._tmp_s[k]
+        for k in range(self.n):
+            self._tmp_s[k] = self.torque[order[k]]
+        for k in range(self.n):
+            self.torque[k] = self._tmp_s[k]
+        for k in range(self.n):
+            self._tmp_i[k] = self.particle_id[order[k]]
+        for k in range(self.n):
+            self.particle_id[k] = self._tmp_i[k]
+
+    @ti.kernel
+    def _transfer_history(self, pb: ti.template()):
+        """New pair (a, b) takes the stretch of the same discs in the previous list, if any."""
+        for k in range(self.npairs[None]):
+            oa = self.old_of_new[pb.pair_i[k]]
+            ob = self.old_of_new[pb.pair_j[k]]
+            lo = ti.min(oa, ob)
+            hi = ti.max(oa, ob)
+            sign = 1.0 if oa < ob else -1.0  # the stretch is along t, which flips with the pair
+            xi = 0.0
+            for s in range(self.old_start[lo], self.old_start[lo + 1]):
+                if pb.old_j[s] == hi:
+                    xi = sign * pb.old_xi[s]
+            pb.xi[k] = xi
+
+    @ti.kernel
+    def _build_jlist(self, pb: ti.template()):
+        """CSR of the pairs in which each disc is the second member (serial, deterministic)."""
+        for i in range(self.n + 1):
+            self.jstart[i] = 0
+        for i in range(self.n):
+            self.jcursor[i] = 0
+        ti.loop_config(serialize=True)
+        for k in range(self.npairs[None]):
+            self.jstart[pb.pair_j[k] + 1] += 1
+        ti.loop_config(serialize=True)
+        for i in range(self.n):
+            self.jstart[i + 1] += self.jstart[i]
+        ti.loop_config(serialize=True)
+        for k in range(self.npairs[None]):
+            j = pb.pair_j[k]
+            pb.jlist[self.jstart[j] + self.jcursor[j]] = k
+            self.jcursor[j] += 1
+
+    @ti.kernel
+    def _reset_reference(self):
+        for i in range(self.n):
+            self.x_ref[i] = self.position[i]
+        self.box_ref[None] = self.box[None]
+        self._update_threshold()
+
+    @ti.func
+    def _update_threshold(self):
+        """Displacement allowed before the skin is used up: 2 d + r_list * strain < skin."""
+        L = self.box[None]
+        L0 = self.box_ref[None]
+        strain = ti.max(ti.abs(ti.log(L[0] / L0[0])), ti.abs(ti.log(L[1] / L0[1])))
+        strain += 2.0 * self.dt * ti.max(ti.abs(self.rate[None][0]), ti.abs(self.rate[None][1]))
+        thr = 0.5 * (self.model.skin - self.model.r_list * strain)
+        self.disp_thr2[None] = thr * thr if thr > 0 else -1.0
+
+    # ------------------------------------------------------------------ step parts
+    @ti.func
+    def _kick_drift_all(self):
+        dt = self.dt
+        s = 1.0 + self.rate[None] * dt
+        L = self.box[None] * s
+        for i in range(self.n):
+            v = self.velocity[i] + 0.5 * dt / self.model.mass * self.force[i]
+            self.velocity[i] = v
+            if ti.static(self.model.rotation):
+                self.omega[i] += 0.5 * dt / self.model.inertia * self.torque[i]
+            x = (self.position[i] + v * dt) * s
+            self.position[i] = x - L * ti.floor(x / L)
+
+    @ti.func
+    def _pair_force(self, pb: ti.template(), k, hist_dt):
+        """Force of listed pair k (branch-free in the common path; see module docstring)."""
+        i = pb.pair_i[k]
+        j = pb.pair_j[k]
+        L = self.box[None]
+        d = self.position[j] - self.position[i]
+        d -= L * ti.round(d * (1.0 / L))  # minimum image
+        r = ti.sqrt(d.dot(d))
+        nrm = d * (1.0 / r)
+        h = r - 2.0 * self.model.radius
+        fn_total = 0.0
+        if ti.static(self.model.dlvo and self.model.dlvo_table > 0):  # zero beyond h_cut
+            fn_total = dlvo_force_tabulated(h, self.dlvo_table, self.model.dlvo_table, self.inv_dh)
+        elif ti.static(self.model.dlvo):
+            fn_total = dlvo_force(h, self.model.vdw, self.model.edl, self.model.kappa,
+                                  self.model.a_c, self.model.h_on, self.model.h_cut)
+        touching = h < 0.0
+        overlap = ti.max(-h, 0.0)
+        if overlap > self.model.max_overlap:
+            self.err[None] = ERR_OVERLAP
+            self.err_value[None] = overlap / self.model.radius
+            self.err_index[None] = k
+            self.stop[None] |= STOP_ERROR
+        vrel = self.velocity[j] - self.velocity[i] + self.rate[None] * d
+        fn_contact = ti.select(touching, normal_contact_force(overlap, vrel.dot(nrm), self.model.kn, self.model.cn), 0.0)
+        fn_total += fn_contact
+        f = -fn_total * nrm
+        ft = 0.0
+        if ti.static(self.model.tangential):
+            tvec = ti.Vector([-nrm[1], nrm[0]])
+            vt = vrel.dot(tvec)
+            if ti.static(self.model.rotation):
+                vt -= self.model.radius * (self.omega[i] + self.omega[j])
+            ft_c, xi_c = tangential_force(pb.xi[k], vt, hist_dt, fn_contact, self.model.ks, self.model.cs, self.model.mu)
+            ft = ti.select(touching, ft_c, 0.0)
+            pb.xi[k] = ti.select(touching, xi_c, 0.0)  # history deleted at separation
+            f += ft * tvec
+        pb.force[k] = f
+        pb.torque[k] = self.model.radius * ft
+        pb.fn[k] = fn_total
+        pb.ft[k] = ft
+
+    @ti.func
+    def _pair_forces_all(self, pb: ti.template(), hist_dt):
+        for k in range(self.npairs[None]):
+            self._pair_force(pb, k, hist_dt)
+
+    @ti.func
+    def _gather_one(self, pb: ti.template(), i):
+        F = ti.Vector([0.0, 0.0])
+        T = 0.0
+        for k in range(self.pair_start[i], self.pair_start[i + 1]):
+            F += pb.force[k]
+            T += pb.torque[k]
+        for e in range(self.jstart[i], self.jstart[i + 1]):
+            k = pb.jlist[e]
+            F -= pb.force[k]
+            T += pb.torque[k]
+        self.force[i] = F
+        self.torque[i] = T
+
+    @ti.func
+    def _gather_kick_all(self, pb: ti.template()):
+        dt = self.dt
+        L = self.box[None] * (1.0 + self.rate[None] * dt)
+        scale = L / self.box_ref[None]
+        vmax2 = (0.05 * self.model.radius / dt) ** 2
+        for i in range(self.n):
+            self._gather_one(pb, i)
+            v = self.velocity[i] + 0.5 * dt / self.model.mass * self.force[i]
+            self.velocity[i] = v
+            if ti.static(self.model.rotation):
+                self.omega[i] += 0.5 * dt / self.model.inertia * self.torque[i]
+            v2 = v.dot(v)
+            if not (v2 <= vmax2):  # also true for NaN
+                self.err[None] = ERR_NAN if ti.math.isnan(v2) else ERR_SPEED
+                self.err_value[None] = ti.sqrt(v2) * dt / self.model.radius
+                self.err_index[None] = self.particle_id[i]
+                self.stop[None] |= STOP_ERROR
+            # displacement since the list build after the next drift (exact, up to the box scale)
+            vn = v + 0.5 * dt / self.model.mass * self.force[i]
+            dx = grid.min_image(self.position[i] - self.x_ref[i] * scale, L) + vn * dt
+            if dx.dot(dx) > self.disp_thr2[None]:
+                self.stop[None] |= STOP_REBUILD
+
+    @ti.func
+    def _measure_now(self, pb: ti.template()):
+        """Stress (N/m, compressive positive) and kinetic energy (J); serial sums, fixed order."""
+        L = self.box[None]
+        sxx = 0.0
+        syy = 0.0
+        sxy = 0.0
+        ti.loop_config(serialize=True)
+        for k in range(self.npairs[None]):
+            d = grid.min_image(self.position[pb.pair_j[k]] - self.position[pb.pair_i[k]], L)
+            f = pb.force[k]
+            sxx -= f[0] * d[0]
+            syy -= f[1] * d[1]
+            sxy -= 0.5 * (f[0] * d[1] + f[1] * d[0])
+        ke = 0.0
+        ti.loop_config(serialize=True)
+        for i in range(self.n):
+            v = self.velocity[i]
+            sxx += self.model.mass * v[0] * v[0]
+            syy += self.model.mass * v[1] * v[1]
+            sxy += self.model.mass * v[0] * v[1]
+            ke += 0.5 * self.model.mass * v.dot(v)
+            if ti.static(self.model.rotation):
+                ke += 0.5 * self.model.inertia * self.omega[i] ** 2
+        area = L[0] * L[1]
+        self.stress[None] = ti.Vector([sxx / area, syy / area, sxy / area])
+        self.kinetic[None] = ke
+
+    @ti.kernel
+    def _measure_kernel(self, pb: ti.template()):
+        self._measure_now(pb)
+
+    def _measure(self):
+        self._measure_kernel(self.pb)
+
+    @ti.func
+    def _end_of_step(self, pb: ti.template(), stop_calm):
+        dt = self.dt
+        self.box[None] = self.box[None] * (1.0 + self.rate[None] * dt)
+        self.step[None] += 1
+        self.time[None] += dt
+        if self.step[None] % self.interval == 0:
+            self._measure_now(pb)
+            s = self.stress[None]
+            if self.servo_on[None] == 1:
+                pe = self.p_ext[None]
+                rm = self.rate_max[None]
+                self.rate[None] = ti.Vector([servo_rate(s[0], pe, self.cfg.controller.gain, rm),
+                                             servo_rate(s[1], pe, self.cfg.controller.gain, rm)])
+                p = 0.5 * (s[0] + s[1])
+                r = self.rate[None]
+                ok = (ti.abs(p - pe) <= self.cfg.loading.pressure_tol * pe
+                      and self.kinetic[None] <= self.cfg.loading.kinetic_tol * self.model.energy_scale * self.n
+                      and ti.max(ti.abs(r[0]), ti.abs(r[1])) <= self.cfg.loading.rate_tol * rm)
+                if ok:
+                    self.calm[None] += self.interval
+                else:
+                    self.calm[None] = 0
+                if stop_calm != 0 and self.calm[None] >= self.window:
+                    self.stop[None] |= STOP_CALM
+        self._update_threshold()
+        if self.disp_thr2[None] < 0:
+            self.stop[None] |= STOP_REBUILD
+
+    # ------------------------------------------------------------------ kernels
+    @ti.kernel
+    def _advance_serial(self, pb: ti.template(), max_steps: ti.i32, stop_calm: ti.i32) -> ti.i32:
+        done = 0
+        while done < max_steps:
+            self._kick_drift_all()
+            self._pair_forces_all(pb, self.dt)
+            self._gather_kick_all(pb)
+            self._end_of_step(pb, stop_calm)
+            done += 1
+            if self.stop[None] != 0:
+                break
+        return done
+
+    @ti.kernel
+    def _step_parallel(self, pb: ti.template(), stop_calm: ti.i32) -> ti.i32:
+        self._kick_drift_all()
+        self._pair_forces_all(pb, self.dt)
+        self._gather_kick_all(pb)
+        self._end_of_step(pb, stop_calm)
+        return self.stop[None]
+
+    @ti.kernel
+    def _compute_forces(self, pb: ti.template(), hist: ti.i32):
+        """Forces at the current state without advancing time (history advanced if hist)."""
+        for k in range(self.npairs[None]):
+            self._pair_force(pb, k, self.dt * hist)
+        for i in range(self.n):
+            self._gather_one(pb, i)
