@@ -1,0 +1,241 @@
+"""Force laws: each @ti.func equals its numpy twin, and the DLVO law equals -dU/dh of eq. 1."""
+
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from taichi_dem import config, controller, forces, model
+
+MODEL = model.build_model(config.Config())
+DL = (MODEL.vdw, MODEL.edl, MODEL.kappa, MODEL.a_c, MODEL.h_on, MODEL.h_cut)
+R = MODEL.radius
+RNG = np.random.default_rng(12345)
+
+
+# ---- tiny kernels evaluating the ti.funcs over arrays ------------------------------------------
+
+@ti.kernel
+def _dlvo_k(h: ti.types.ndarray(), out: ti.types.ndarray(), vdw: ti.f64, edl: ti.f64,
+            kappa: ti.f64, a_c: ti.f64, h_on: ti.f64, h_cut: ti.f64):
+    for i in range(h.shape[0]):
+        out[i] = forces.dlvo_force(h[i], vdw, edl, kappa, a_c, h_on, h_cut)
+
+
+@ti.kernel
+def _dlvo_tab_k(h: ti.types.ndarray(), out: ti.types.ndarray(), table: ti.template(),
+                n: ti.template(), inv_dh: ti.f64):
+    for i in range(h.shape[0]):
+        out[i] = forces.dlvo_force_tabulated(h[i], table, n, inv_dh)
+
+
+@ti.kernel
+def _normal_k(ov: ti.types.ndarray(), vn: ti.types.ndarray(), out: ti.types.ndarray(),
+              kn: ti.f64, cn: ti.f64):
+    for i in range(ov.shape[0]):
+        out[i] = forces.normal_contact_force(ov[i], vn[i], kn, cn)
+
+
+@ti.kernel
+def _tang_k(xi: ti.types.ndarray(), vt: ti.types.ndarray(), fn: ti.types.ndarray(),
+            ft: ti.types.ndarray(), xo: ti.types.ndarray(), dt: ti.f64, ks: ti.f64, cs: ti.f64,
+            mu: ti.f64):
+    for i in range(xi.shape[0]):
+        f, x = forces.tangential_force(xi[i], vt[i], dt, fn[i], ks, cs, mu)
+        ft[i] = f
+        xo[i] = x
+
+
+@ti.kernel
+def _servo_k(s: ti.types.ndarray(), out: ti.types.ndarray(), p_ext: ti.f64, gain: ti.f64,
+             rate_max: ti.f64):
+    for i in range(s.shape[0]):
+        out[i] = controller.servo_rate(s[i], p_ext, gain, rate_max)
+
+
+def dlvo_ti(h, dl=DL):
+    h = np.ascontiguousarray(h, dtype=np.float64)
+    out = np.zeros_like(h)
+    _dlvo_k(h, out, *dl)
+    return out
+
+
+def test_dlvo_ti_equals_numpy():
+    h = np.concatenate([RNG.uniform(-0.5 * R, 1.5 * MODEL.h_cut, 5000),
+                        [-R, 0.0, MODEL.h_on, MODEL.h_cut, 2 * MODEL.h_cut]])
+    np.testing.assert_allclose(dlvo_ti(h), forces.dlvo_force_np(h, *DL), rtol=1e-13, atol=1e-30)
+    # another parameter set (short cut-off, no double layer)
+    dl2 = (MODEL.vdw * 3, 0.0, MODEL.kappa, 0.2 * MODEL.a_c, 0.3 * R, 0.6 * R)
+    np.testing.assert_allclose(dlvo_ti(h, dl2), forces.dlvo_force_np(h, *dl2), rtol=1e-13, atol=1e-30)
+
+
+def test_dlvo_is_minus_derivative_of_eq1():
+    vdw, edl, kappa, a_c, h_on, _ = DL
+    h = np.linspace(0.0, h_on, 400, endpoint=False)[1:]
+    eps = 1e-4 * a_c
+    g = h + a_c
+    num = -(forces.dlvo_potential_np(g + eps, vdw, edl, kappa)
+            - forces.dlvo_potential_np(g - eps, vdw, edl, kappa)) / (2 * eps)
+    f = forces.dlvo_force_np(h, *DL)
+    np.testing.assert_allclose(f, num, rtol=1e-6)
+    np.testing.assert_allclose(dlvo_ti(h), num, rtol=1e-6)
+    # eq. 1 magnitudes of the physics notes: attraction 3.33e-11 N, double layer 2.60e-13 N
+    assert vdw / a_c**2 == pytest.approx(3.33e-11, rel=2e-3)
+    assert edl * np.exp(-kappa * a_c) == pytest.approx(2.60e-13, rel=5e-3)
+    assert np.all(f < 0)  # net attraction at every gap: no barrier
+
+
+def test_dlvo_energy_is_potential_of_force():
+    h = np.linspace(-0.2 * R, MODEL.h_cut, 23)[1:-1]
+    eps = 1e-6 * R
+    for x in h:
+        up = forces.dlvo_energy_np(x + eps, *DL, n=20001)
+        dn = forces.dlvo_energy_np(x - eps, *DL, n=20001)
+        assert -(up - dn) / (2 * eps) == pytest.approx(float(forces.dlvo_force_np(x, *DL)), rel=1e-4)
+    assert forces.dlvo_energy_np(MODEL.h_cut, *DL) == 0.0
+
+
+def test_dlvo_continuity_cap_and_cutoff():
+    f0 = float(forces.dlvo_force_np(0.0, *DL))
+    assert f0 == pytest.approx(-MODEL.pull_off, rel=1e-15)
+    tiny = 1e-9 * R
+    # continuous at contact and constant (the cap) for h < 0
+    assert float(forces.dlvo_force_np(-tiny, *DL)) == f0
+    assert float(forces.dlvo_force_np(tiny, *DL)) == pytest.approx(f0, rel=1e-7)
+    hneg = -RNG.uniform(0, R, 100)
+    assert np.all(forces.dlvo_force_np(hneg, *DL) == f0)
+    assert np.all(dlvo_ti(hneg) == f0)
+    # smooth switch: no jump at h_on, zero from h_cut on, C1 at h_cut
+    hc, ho = MODEL.h_cut, MODEL.h_on
+    assert float(forces.dlvo_force_np(ho + tiny, *DL)) == pytest.approx(
+        float(forces.dlvo_force_np(ho - tiny, *DL)), rel=1e-6)
+    assert abs(float(forces.dlvo_force_np(hc - tiny, *DL))) < 1e-12 * abs(f0)
+    assert np.all(forces.dlvo_force_np(np.linspace(hc, 3 * hc, 50), *DL) == 0)
+    assert np.all(dlvo_ti(np.linspace(hc, 3 * hc, 50)) == 0)
+    # no jump anywhere: max step between neighbouring samples is the smooth-slope bound
+    hs = np.linspace(-0.1 * R, 1.2 * hc, 200001)
+    f = forces.dlvo_force_np(hs, *DL)
+    slope = np.max(np.abs(np.diff(f))) / (hs[1] - hs[0])
+    assert slope <= 1.01 * 2 * MODEL.vdw / MODEL.a_c**3  # |dF/dh| of vdW at contact bounds it
+
+
+def _table_field(table):
+    fld = ti.field(ti.f64, len(table))
+    fld.from_numpy(table)
+    return fld
+
+
+@pytest.mark.parametrize("ntab", [2048, 64])
+def test_tabulated_equals_twin_and_direct(ntab):
+    table = forces.dlvo_table_np(ntab, *DL)
+    fld = _table_field(table)
+    h = np.concatenate([RNG.uniform(-0.3 * R, 1.3 * MODEL.h_cut, 5000),
+                        np.linspace(0, MODEL.h_cut, ntab + 1), [-R, 2 * MODEL.h_cut]])
+    out = np.zeros_like(h)
+    _dlvo_tab_k(h, out, fld, ntab, ntab / MODEL.h_cut)
+    twin = forces.dlvo_force_tabulated_np(h, table, MODEL.h_cut)
+    f0 = abs(MODEL.pull_off)
+    np.testing.assert_allclose(out, twin, rtol=1e-12, atol=1e-15 * f0)
+    # the grid points reproduce the direct law; cap below contact, zero above h_cut
+    direct = forces.dlvo_force_np(h, *DL)
+    on_grid = (h >= 0) & (h <= MODEL.h_cut) & np.isclose((h * ntab / MODEL.h_cut) % 1, 0, atol=1e-9)
+    np.testing.assert_allclose(out[on_grid], direct[on_grid], rtol=1e-9, atol=1e-15 * f0)
+    assert np.all(out[h < 0] == direct[h < 0])
+    assert np.all(out[h >= MODEL.h_cut] == 0)
+    # documented error: (3/4) (h_cut / (n a_c))^2 relative near contact
+    bound = 0.75 * (MODEL.h_cut / (ntab * MODEL.a_c)) ** 2
+    err = np.abs(out - direct)
+    assert np.max(err) <= 1.02 * bound * f0
+    near = (h >= 0) & (h < MODEL.h_on)
+    assert np.max(err[near] / np.abs(direct[near])) <= 1.02 * bound
+    # and the bound is not loose by more than 2x near contact
+    hh = (np.arange(ntab // 8) + 0.5) * MODEL.h_cut / ntab
+    o2 = np.zeros_like(hh)
+    _dlvo_tab_k(hh, o2, fld, ntab, ntab / MODEL.h_cut)
+    rel = np.abs(o2 - forces.dlvo_force_np(hh, *DL)) / f0
+    assert rel.max() >= 0.5 * bound
+
+
+def test_normal_contact_ti_equals_numpy():
+    ov = RNG.uniform(0, 0.3 * R, 3000)
+    vn = RNG.normal(0, 1e-3, 3000)
+    out = np.zeros_like(ov)
+    _normal_k(ov, vn, out, MODEL.kn, MODEL.cn)
+    ref = forces.normal_contact_force_np(ov, vn, MODEL.kn, MODEL.cn)
+    np.testing.assert_allclose(out, ref, rtol=1e-14, atol=1e-28)
+    np.testing.assert_allclose(ref, MODEL.kn * ov - MODEL.cn * vn, rtol=1e-15)
+    # approaching (vn < 0) adds repulsion
+    assert float(forces.normal_contact_force_np(0.0, -1.0, 1.0, 2.0)) == 2.0
+
+
+@pytest.mark.parametrize("mu", [0.5, 10.0])
+def test_tangential_ti_equals_numpy_and_coulomb(mu):
+    n = 4000
+    ks, cs, dt = MODEL.ks, MODEL.cs, MODEL.dt
+    fn = RNG.uniform(-0.2, 1.0, n) * MODEL.pull_off
+    xi = RNG.normal(0, 1, n) * mu * np.abs(fn) / ks
+    vt = RNG.normal(0, 1, n) * 1e-3
+    ft = np.zeros(n)
+    xo = np.zeros(n)
+    _tang_k(xi, vt, fn, ft, xo, dt, ks, cs, mu)
+    ft_np, xo_np = forces.tangential_force_np(xi, vt, dt, fn, ks, cs, mu)
+    np.testing.assert_allclose(ft, ft_np, rtol=1e-12, atol=1e-27)
+    np.testing.assert_allclose(xo, xo_np, rtol=1e-12, atol=1e-24)
+    bound = mu * np.maximum(fn, 0)
+    trial = ks * (xi + vt * dt) + cs * vt
+    stick = np.abs(trial) <= bound
+    slide = ~stick
+    assert stick.sum() > n // 10 and slide.sum() > n // 10
+    # sticks below mu f_n: the spring-dashpot force and the advanced stretch
+    np.testing.assert_allclose(ft_np[stick], trial[stick], rtol=1e-14)
+    np.testing.assert_allclose(xo_np[stick], (xi + vt * dt)[stick], rtol=1e-14)
+    # slides at mu f_n with the sign of the trial force; spring reset so ks xi + cs vt = bound
+    np.testing.assert_allclose(np.abs(ft_np[slide]), bound[slide], rtol=1e-14)
+    assert np.all(np.sign(ft_np[slide & (bound > 0)]) == np.sign(trial[slide & (bound > 0)]))
+    np.testing.assert_allclose(ks * xo_np[slide] + cs * vt[slide], ft_np[slide], rtol=1e-9,
+                               atol=1e-12 * MODEL.pull_off)
+    assert np.all(np.abs(ft_np) <= bound * (1 + 1e-15))
+    # tension (fn <= 0): no tangential force at all
+    assert np.all(ft_np[fn <= 0] == 0)
+
+
+def test_tangential_stick_slip_sequence():
+    """Loading a contact at constant slip rate: linear until mu f_n, then flat at mu f_n."""
+    ks, cs, dt, fn = 0.1, 0.0, 1e-9, 1e-11
+    for mu in (0.5, 10.0):
+        xi, fts = 0.0, []
+        for _ in range(2000):
+            ft, xi = forces.tangential_force_np(xi, 1e-1 * mu, dt, fn, ks, cs, mu)
+            fts.append(float(ft))
+        fts = np.array(fts)
+        k_stick = np.flatnonzero(fts >= mu * fn)[0]
+        np.testing.assert_allclose(fts[:k_stick], ks * 1e-1 * mu * dt * np.arange(1, k_stick + 1),
+                                   rtol=1e-12)
+        assert np.all(fts[k_stick:] == mu * fn)
+        # reversing the slip unloads elastically from the bound (spring was reset to it)
+        ft, _ = forces.tangential_force_np(xi, -1e-3, dt, fn, ks, cs, mu)
+        assert float(ft) == pytest.approx(mu * fn - ks * 1e-3 * dt, rel=1e-12)
+
+
+def test_servo_rate_ti_equals_numpy():
+    p_ext, gain, rmax = 3.3e-3, 0.5, 1e3
+    s = np.concatenate([RNG.uniform(-3 * p_ext, 5 * p_ext, 3000), [p_ext, 0.0, -1e3, 1e3]])
+    out = np.zeros_like(s)
+    _servo_k(s, out, p_ext, gain, rmax)
+    ref = controller.servo_rate_np(s, p_ext, gain, rmax)
+    np.testing.assert_allclose(out, ref, rtol=1e-14, atol=1e-14 * rmax)
+    assert float(controller.servo_rate_np(p_ext, p_ext, gain, rmax)) == 0.0
+    assert float(controller.servo_rate_np(0.0, p_ext, gain, rmax)) == -0.5 * rmax  # shrink
+    assert float(controller.servo_rate_np(10 * p_ext, p_ext, gain, rmax)) == rmax  # capped
+    assert np.all(np.abs(ref) <= rmax)
+
+
+def test_rate_cap_and_pressure_program():
+    assert controller.rate_cap(4.0, 1.0, 1e-3) == pytest.approx(2e-3)
+    with pytest.raises(ValueError):
+        controller.rate_cap(0.0, 1.0, 1e-3)
+    cfg = config.Config()
+    ps = controller.pressure_program(cfg, MODEL.pull_off)
+    np.testing.assert_allclose(ps, np.array(cfg.loading.P_star) * MODEL.pull_off / (2 * R))
+    with pytest.raises(ValueError, match="P_star"):
+        controller.pressure_program(cfg, 0.0)
