@@ -1,0 +1,215 @@
+"""Grid binning and the half neighbour list equal brute-force minimum-image pairs."""
+
+import numpy as np
+import pytest
+import taichi as ti
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from taichi_dem import config, grid, model
+from taichi_dem.simulation import Simulation
+
+CFG = config.Config().replace(physics={"dlvo": False}, numerics={"chunk": 100})
+MODEL = model.build_model(CFG)
+R = MODEL.radius
+RL = MODEL.r_list
+
+
+def brute_pairs(x, box, r):
+    """Set of (i, j), i < j, with minimum-image centre distance < r (numpy)."""
+    n = len(x)
+    i, j = np.triu_indices(n, 1)
+    d = x[j] - x[i]
+    d -= box * np.round(d / box)
+    r2 = np.einsum("ij,ij->i", d, d)
+    keep = r2 < r * r
+    return {(int(a), int(b)) for a, b in zip(i[keep], j[keep])}, (i, j, np.sqrt(r2))
+
+
+def borderline(info, r, rel=1e-9):
+    i, j, dist = info
+    near = np.abs(dist - r) < rel * r
+    return {(int(a), int(b)) for a, b in zip(i[near], j[near])}
+
+
+def config_points(seed, n, box, edge_frac):
+    """Uniform points, a fraction of them within R of an edge or a corner (crossing the boundary)."""
+    rng = np.random.default_rng(seed)
+    x = rng.random((n, 2)) * box
+    k = int(edge_frac * n)
+    if k:
+        side = rng.integers(0, 4, k)
+        off = rng.random(k) * R
+        ax = side % 2
+        x[np.arange(k), ax] = np.where(side < 2, off, box[ax] - off)
+        if k > 1:  # one disc near a corner
+            x[0] = [0.3 * R, box[1] - 0.4 * R]
+    return np.mod(x, box)
+
+
+# ---- the grid kernels alone (one set of fields, compiled once) ----------------------------------
+NMAX = 64
+CMAX = 64
+
+
+class _Fields:
+    def __init__(self):
+        self.position = ti.Vector.field(2, ti.f64, NMAX)
+        self.box = ti.Vector.field(2, ti.f64, ())
+        self.cell_of = ti.field(ti.i32, NMAX)
+        self.cell_start = ti.field(ti.i32, CMAX * CMAX + 1)
+        self.cell_cursor = ti.field(ti.i32, CMAX * CMAX + 1)
+        self.cell_items = ti.field(ti.i32, NMAX)
+        self.pair_start = ti.field(ti.i32, NMAX + 1)
+        self.cap = NMAX * NMAX
+        self.pair_i = ti.field(ti.i32, self.cap)
+        self.pair_j = ti.field(ti.i32, self.cap)
+
+    def pairs(self, x, box, r, max_cells=(CMAX, CMAX), capacity=None):
+        n = len(x)
+        xp = np.zeros((NMAX, 2))
+        xp[:n] = x
+        self.position.from_numpy(xp)
+        self.box[None] = list(box)
+        ncx, ncy = grid.grid_shape(box, r, max_cells)
+        grid.bin_discs(self.position, self.box, n, ncx, ncy, self.cell_of, self.cell_start,
+                       self.cell_cursor, self.cell_items)
+        cap = self.cap if capacity is None else capacity
+        total = grid.build_half_list(self.position, self.box, n, ncx, ncy, r, self.cell_of,
+                                     self.cell_start, self.cell_items, self.pair_start,
+                                     self.pair_i, self.pair_j, cap)
+        if total > cap:
+            return total, None
+        pi = self.pair_i.to_numpy()[:total]
+        pj = self.pair_j.to_numpy()[:total]
+        return total, (pi, pj, self.pair_start.to_numpy()[: n + 1], self.cell_items.to_numpy()[:n],
+                       self.cell_of.to_numpy()[:n], (ncx, ncy))
+
+
+@pytest.fixture(scope="module")
+def fields():
+    return _Fields()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, NMAX),
+       wx=st.floats(2.0, 6.5), wy=st.floats(2.0, 6.5), edge=st.sampled_from([0.0, 0.3, 1.0]))
+def test_half_list_equals_brute_force(fields, seed, n, wx, wy, edge):
+    box = np.array([wx * RL, wy * RL])
+    x = config_points(seed, n, box, edge)
+    total, out = fields.pairs(x, box, RL)
+    pi, pj, start, items, cell_of, (ncx, ncy) = out
+    assert np.all(pi < pj)
+    got = set(zip(pi.tolist(), pj.tolist()))
+    assert len(got) == total  # no duplicates
+    want, info = brute_pairs(x, box, RL)
+    fuzzy = borderline(info, RL)
+    assert got - fuzzy == want - fuzzy
+    # grouped by i (CSR), counting sort is a stable permutation of the discs
+    assert np.all(np.diff(start) >= 0) and start[-1] == total
+    for i in range(n):
+        assert np.all(pi[start[i]:start[i + 1]] == i)
+    assert sorted(items.tolist()) == list(range(n))
+    assert np.all(np.diff(cell_of[items]) >= 0)
+    assert (ncx == 1 or ncx >= 3) and (ncy == 1 or ncy >= 3)
+
+
+def test_overflow_is_reported_not_truncated(fields):
+    rng = np.random.default_rng(3)
+    box = np.array([3.0 * RL, 3.0 * RL])
+    x = rng.random((40, 2)) * box
+    total, out = fields.pairs(x, box, RL)
+    assert out is not None and total > 10
+    total2, out2 = fields.pairs(x, box, RL, capacity=10)
+    assert out2 is None and total2 == total
+
+
+def test_grid_shape():
+    assert grid.grid_shape((2.9 * RL, 10.5 * RL), RL, (100, 100)) == (1, 10)
+    assert grid.grid_shape((3.0 * RL, 2.0 * RL), RL, (100, 100)) == (3, 1)
+    assert grid.grid_shape((50 * RL, 50 * RL), RL, (7, 100)) == (7, 50)
+    # the 3x3 stencil is only valid with 1 or >= 3 cells per axis: a cap must never give 2
+    for cap in range(1, 6):
+        for w in (2.5, 3.5, 6.0, 20.0):
+            for nc in grid.grid_shape((w * RL, w * RL), RL, (cap, cap)):
+                assert nc == 1 or nc >= 3, (cap, w, nc)
+
+
+# ---- through the Simulation -------------------------------------------------------------------
+NS = 24
+
+
+def sim_pairs(sim):
+    k = int(sim.npairs[None])
+    pid = sim.particle_id.to_numpy()
+    a = pid[sim.pb.pair_i.to_numpy()[:k]]
+    b = pid[sim.pb.pair_j.to_numpy()[:k]]
+    got = set(zip(np.minimum(a, b).tolist(), np.maximum(a, b).tolist()))
+    assert len(got) == k
+    return got
+
+
+@pytest.fixture(scope="module")
+def sim():
+    rng = np.random.default_rng(0)
+    box = np.array([5.0 * RL, 5.0 * RL])
+    return Simulation(CFG, rng.random((NS, 2)) * box, box, warn=lambda *a: None)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**32 - 1), wx=st.floats(2.0, 5.0), wy=st.floats(2.0, 5.0),
+       edge=st.sampled_from([0.0, 0.5]))
+def test_simulation_pairs_equal_brute_force(sim, seed, wx, wy, edge):
+    box = np.array([wx * RL, wy * RL])
+    x = config_points(seed, NS, box, edge)
+    sim.set_state(x, box)
+    want, info = brute_pairs(x, box, RL)
+    fuzzy = borderline(info, RL)
+    assert sim_pairs(sim) - fuzzy == want - fuzzy
+
+
+def test_pairs_after_shrink_and_sorted_rebuild(sim, random_discs):
+    rng = np.random.default_rng(7)
+    box = np.array([8.0 * RL, 7.5 * RL])
+    x = random_discs(NS, box, R, 2.05 * R, rng)
+    v = rng.normal(0, 2e-4, (NS, 2))
+    sim.set_state(x, box, v)
+    sim.set_servo(None)
+    sim.set_rate((-800.0, -600.0))
+    rebuilds0 = sim.rebuilds
+    for _ in range(12):
+        sim.run(100)
+        st_ = sim.state()
+        # Verlet guarantee: every pair now within the cut-off is in the list built earlier
+        within_cut, _ = brute_pairs(st_["position"], st_["box"], MODEL.r_cut)
+        assert within_cut <= sim_pairs(sim)
+    assert np.all(st_["box"] < box * 0.95)
+    assert sim.rebuilds > rebuilds0
+    before = sim.state()
+    sim._rebuild(sort=True)
+    after = sim.state()
+    pid = sim.particle_id.to_numpy()
+    assert sorted(pid.tolist()) == list(range(NS))
+    np.testing.assert_array_equal(before["position"], after["position"])
+    np.testing.assert_array_equal(before["velocity"], after["velocity"])
+    want, info = brute_pairs(after["position"], after["box"], RL)
+    fuzzy = borderline(info, RL)
+    assert sim_pairs(sim) - fuzzy == want - fuzzy
+    sim.set_rate((0.0, 0.0))
+
+
+def test_pairs_when_box_grows_past_initial_grid(random_discs):
+    """A Simulation built in a small box (grid capped at 2 cells) must still find all pairs
+    after set_state with a larger box (grid.grid_shape caps to 2 cells, the stencil is then 1)."""
+    rng = np.random.default_rng(11)
+    box0 = np.array([2.5 * RL, 2.5 * RL])
+    s = Simulation(CFG, random_discs(4, box0, R, 2.05 * R, rng), box0, warn=lambda *a: None)
+    box = np.array([6.0 * RL, 6.0 * RL])
+    x = rng.random((4, 2)) * box
+    x[0] = [0.5 * box[0] - 0.05 * R, 0.5 * box[1]]  # in cell 0 of 2 ...
+    x[1] = x[0] + [2.1 * R, 0.0]  # ... and its contact in cell 1: missed by a 1-cell stencil
+    x = np.mod(x, box)
+    s.set_state(x, box)
+    want, _ = brute_pairs(x, box, RL)
+    assert (0, 1) in want
+    assert sim_pairs(s) == want
