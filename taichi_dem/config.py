@@ -65,7 +65,7 @@ class Numerics:
     dt: float = 0.0  # time step, s; 0 = dt_safety * stability limit
     dt_safety: float = 0.1  # fraction of the two-body stability limit used when dt = 0, -
     skin: float = 0.2  # Verlet skin as a fraction of R, -
-    max_overlap: float = 0.5  # overlap / R that stops the run (blow-up guard), -
+    max_overlap: float = 1.0  # overlap / R that stops the run (blow-up guard), -
     pair_capacity: int = 8  # initial pair-buffer slots per disc (grows on overflow)
     dlvo_table: int = 2048  # DLVO force table samples on [0, h_cut] (0 = evaluate eq. 1 directly)
     precision: str = "f64"  # "f64" or "f32"
@@ -77,7 +77,7 @@ class Numerics:
 class Controller:
     """Isotropic stress servo on the box lengths (see controller.py)."""
 
-    gain: float = 0.5  # strain rate per unit relative pressure error, in units of the rate cap
+    gain: float = 2.0  # strain rate per unit relative pressure error, in units of the rate cap
     max_inertial_number: float = 1e-3  # I = rate sqrt(m / p_ext) cap, -
     interval: int = 10  # steps between controller updates
 
@@ -90,7 +90,7 @@ class Loading:
     pressure: tuple[float, ...] = ()  # N/m; if given, replaces P_star
     pressure_tol: float = 0.01  # |p - p_ext| / p_ext, -
     kinetic_tol: float = 1e-4  # kinetic energy per disc / adhesion energy, -
-    rate_tol: float = 1e-3  # |box strain rate| / rate cap, -
+    rate_tol: float = 0.02  # |box strain rate| / rate cap, -
     window: int = 2000  # steps all criteria must hold
     max_steps: int = 400_000  # step budget per load step
 

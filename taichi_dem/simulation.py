@@ -221,6 +221,7 @@ class Simulation:
         hp = np.zeros((0, 2), np.int64) if history is None else np.asarray(history[0], np.int64)
         hd = np.zeros((0, 2)) if history is None else np.asarray(history[1], np.float64)
         self._load_old_history(hp, hd, position, box)
+        self.rebuilds = 0  # the disc-sort schedule counts rebuilds since the last set_state
         self._rebuild(sort=False, keep_old=True)
         self._compute_forces(self.pb, 0)
         self._save_good()
@@ -247,14 +248,7 @@ class Simulation:
         order = np.lexsort((j, i))
         i, j, xi = i[order], j[order], xi[order]
         if len(i) > self.pb.capacity:
-            md = self.model
-        ntab = max(md.dlvo_table, 1)
-        self.dlvo_table = ti.field(fp, ntab + 1)  # N, DLVO force at h = k h_cut / n
-        self.inv_dh = ntab / md.h_cut if md.h_cut > 0 else 0.0  # 1/m
-        if md.dlvo_table > 0:
-            self.dlvo_table.from_numpy(dlvo_table_np(ntab, md.vdw, md.edl, md.kappa, md.a_c, md.h_on,
-                                                     md.h_cut).astype(self._np_fp))
-        self.pb = PairBuffer(int(1.5 * len(i)), self.fp)
+            self.pb = PairBuffer(int(1.5 * len(i)), self.fp)
         start = np.zeros(self.n + 1, np.int64)
         np.add.at(start, i + 1, 1)
         self.old_start.from_numpy(np.cumsum(start).astype(np.int32))

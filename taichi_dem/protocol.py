@@ -1,0 +1,345 @@
+"""The oedometer protocol: a loose cohesive sample compressed isotropically in load steps.
+
+``run_oedometer`` goes through the program of external pressures (controller.pressure_program),
+holding each until the equilibrium criteria of ``[loading]`` have held for ``window`` steps or
+its step budget ``max_steps`` is spent (then it is recorded with ``equilibrated = 0`` and said
+so), and writes ``OUT/run.h5`` live: periodic snapshots every ``output.snapshot_every`` steps,
+a snapshot per load step, the load-step table. Frames go to ``OUT/frames/``.
+
+Resume: the last snapshot of the file holds the full state (positions, velocities, angular
+velocities, box, tangential history) and the controller state; a resumed run continues from it
+and reproduces the uninterrupted run bitwise on the CPU backend, because every snapshot is also
+a canonical restart point: after writing it the running simulation reloads itself from exactly
+what was written (disc order, neighbour list and history representation), like the resumed one.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import config as config_mod
+from .controller import pressure_program, rate_cap
+from .model import build_model
+
+CONTROLLER_NAMES = ["load_step", "steps_in_load", "rate_x", "rate_y", "calm", "wall_s"]
+RUN_FILE = "run.h5"
+
+
+def _z_stats(pairs: np.ndarray, n: int) -> tuple[float, float, float]:
+    """(z over all discs, z of the pruned graph, rattler fraction)."""
+    from .cells import prune
+
+    z_all = 2.0 * len(pairs) / n
+    if len(pairs) == 0:
+        return z_all, 0.0, 1.0
+    kept = pairs[prune(pairs, n)]
+    deg = np.bincount(kept.ravel(), minlength=n)
+    alive = deg >= 2
+    n_alive = int(alive.sum())
+    z_pruned = 2.0 * len(kept) / n_alive if n_alive else 0.0
+    return z_all, z_pruned, 1.0 - n_alive / n
+
+
+class Progress:
+    """A live status line on stderr (``quiet`` = nothing) and a log file."""
+
+    def __init__(self, log_path: Path, quiet: bool):
+        self.quiet = quiet
+        self.log = open(log_path, "a", buffering=1)
+        self.last = 0.0
+
+    def line(self, text: str, force: bool = False):
+        now = time.perf_counter()
+        if self.quiet or (not force and now - self.last < 1.0):
+            return
+        self.last = now
+        end = "\n" if force or not sys.stderr.isatty() else ""
+        print(("\r" if sys.stderr.isatty() else "") + text.ljust(110), end=end, file=sys.stderr,
+              flush=True)
+
+    def event(self, text: str):
+        self.log.write(time.strftime("%Y-%m-%d %H:%M:%S ") + text + "\n")
+        self.line(text, force=True)
+
+    def close(self):
+        self.log.close()
+
+
+class Oedometer:
+    """One run: a Simulation, its run file writer, frames and progress."""
+
+    def __init__(self, cfg: config_mod.Config, out_dir, mode: str = "new", quiet: bool = False,
+                 render: bool = True, config_toml: str | None = None):
+        from .snapshot import RunReader, check_output_path
+
+        self.out = Path(out_dir)
+        self.run_path = self.out / RUN_FILE
+        check_output_path(self.run_path, mode)  # errors before any compute
+        self.resume_from = None
+        self.rows: list[dict] = []
+        if mode == "resume":
+            with RunReader(self.run_path) as reader:
+                cfg = config_mod.from_dict(reader.config, source=str(self.run_path))
+                config_toml = reader.config_toml
+                self.resume_from = reader.last_snapshot()
+                table = reader.load_steps()
+                self.rows = [{k: v[i] for k, v in table.items()} for i in range(len(table["index"]))]
+        self.cfg = cfg
+        self.config_toml = config_toml or cfg.to_toml()
+        self.mode = mode
+        self.model = build_model(cfg)
+        self.program = pressure_program(cfg, self.model.pull_off)
+        self.quiet = quiet
+        self.render = render and cfg.output.render
+        self.sim = None
+        self.writer = None
+        self.frames = None
+
+    # ------------------------------------------------------------------ set-up
+    def _initial_state(self):
+        from .initial import random_loose, thermal_velocities
+
+        s = self.cfg.system
+        pos, box = random_loose(s.n, self.cfg.physics.radius, s.packing_fraction, s.aspect, s.seed)
+        return dict(position=pos, box=box, velocity=thermal_velocities(s.n, s.initial_speed, s.seed))
+
+    def _start(self):
+        from . import backend
+        from .render import FrameWriter
+        from .simulation import Simulation
+        from .snapshot import RunWriter
+
+        backend.init_from_config(self.cfg)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.progress = Progress(self.out / "log.txt", self.quiet)
+        snap = self.resume_from
+        if snap is None:
+            st = self._initial_state()
+            self.sim = Simulation(self.cfg, st["position"], st["box"], st["velocity"], model=self.model)
+            self.state = {"load_step": 0, "steps_in_load": 0, "calm": 0, "wall_s": 0.0}
+        else:
+            self.sim = Simulation(self.cfg, snap.position, snap.box, snap.velocity,
+                                  snap.angular_velocity, model=self.model)
+            ctl = snap.controller
+            self._reload(snap.position, snap.box, snap.velocity, snap.angular_velocity,
+                         (snap.history_pairs, snap.history_displacement), snap.step, snap.time,
+                         (ctl["rate_x"], ctl["rate_y"]), int(ctl["calm"]))
+            if snap.kind == "load_step":  # that load step is done: start the next one
+                self.state = {"load_step": snap.load_step + 1, "steps_in_load": 0, "calm": 0,
+                              "wall_s": 0.0}
+            else:
+                self.state = {"load_step": int(ctl["load_step"]),
+                              "steps_in_load": int(ctl["steps_in_load"]),
+                              "calm": int(ctl["calm"]), "wall_s": float(ctl["wall_s"])}
+            self.progress.event(f"resumed from snapshot at step {snap.step} ({snap.kind}, load "
+                                f"step {snap.load_step})")
+        self.writer = RunWriter(self.run_path, self.cfg.to_dict(), self.config_toml, self.sim.n,
+                                CONTROLLER_NAMES, mode=self.mode)
+        if self.render:
+            out = self.cfg.output
+            self.frames = FrameWriter(self.out, every=out.frame_every, size=out.frame_size,
+                                      radius=self.cfg.physics.radius)
+
+    def _reload(self, position, box, velocity, omega, history, step, time_s, rate, calm):
+        self.sim.set_state(position, box, velocity, omega, history=history, step=step,
+                           time=time_s, rate=rate)
+        self.sim.calm[None] = calm
+
+    # ------------------------------------------------------------------ snapshots
+    def _snapshot(self, kind: str):
+        from .snapshot import Snapshot
+
+        sim = self.sim
+        st = sim.state()
+        c = sim.contacts()
+        hp, hd = st["history"]
+        ctl = {"load_step": self.state["load_step"], "steps_in_load": self.state["steps_in_load"],
+               "rate_x": st["rate"][0], "rate_y": st["rate"][1], "calm": int(sim.calm[None]),
+               "wall_s": self.state["wall_s"]}
+        snap = Snapshot(step=st["step"], time=st["time"], load_step=self.state["load_step"],
+                        kind=kind, box=st["box"], position=st["position"],
+                        velocity=st["velocity"], angular_velocity=st["angular_velocity"],
+                        contact_pairs=c.pairs, contact_normal_force=c.normal_force,
+                        contact_tangential_force=c.tangential_force, contact_branch=c.branch,
+                        history_pairs=hp, history_displacement=hd, controller=ctl)
+        index = self.writer.write_snapshot(snap)
+        # canonical restart point: continue from exactly what was written (see module docstring)
+        self._reload(snap.position, snap.box, snap.velocity, snap.angular_velocity, (hp, hd),
+                     snap.step, snap.time, st["rate"], ctl["calm"])
+        return index, snap
+
+    def _frame(self, snap, name=None):
+        if self.frames is None:
+            return
+        if name is None:
+            self.frames.maybe_write(snap.step, snap)
+        else:
+            self.frames.write(name, snap)
+
+    # ------------------------------------------------------------------ the program
+    def _record(self, k: int, p_ext: float, equilibrated: bool) -> dict:
+        sim = self.sim
+        sig = sim.stress_tensor()
+        index, snap = self._snapshot("load_step")
+        z_all, z_pruned, rattlers = _z_stats(snap.contact_pairs, sim.n)
+        d = snap.contact_branch
+        overlap = (2 * self.model.radius - np.sqrt((d * d).sum(1))).max() if len(d) else 0.0
+        row = {
+            "index": k, "p_ext": p_ext, "P_star": p_ext / self.model.pressure_scale
+            if self.model.pull_off > 0 else float("nan"),
+            "p": 0.5 * (sig[0, 0] + sig[1, 1]), "sxx": sig[0, 0], "sxy": sig[0, 1],
+            "syy": sig[1, 1], "e": sim.void_ratio(), "z": z_all, "z_without_rattlers": z_pruned,
+            "rattler_fraction": rattlers, "max_overlap_over_R": overlap / self.model.radius,
+            "kinetic_energy": sim.kinetic_energy(), "equilibrated": int(equilibrated),
+            "steps": self.state["steps_in_load"], "wall_s": self.state["wall_s"],
+            "snapshot": index, "mu": self.cfg.physics.friction,
+        }
+        self.writer.write_load_step(row)
+        self.rows.append(row)
+        self._frame(snap, name=f"load_step_{k:02d}")
+        return row
+
+    def _status(self, k: int, p_ext: float, rate_steps: float) -> str:
+        sim = self.sim
+        p = sim.pressure()
+        ke = sim.kinetic_energy() / (sim.n * self.model.energy_scale)
+        done = [r["steps"] for r in self.rows]
+        left = len(self.program) - k
+        eta = (np.mean(done) * left - self.state["steps_in_load"]) / rate_steps if done and rate_steps > 0 else float("nan")
+        return (f"[load {k + 1}/{len(self.program)}] p_ext {p_ext:.3g} N/m  p/p_ext {p / p_ext:6.3f}"
+                f"  e {sim.void_ratio():.3f}  z {2 * len(sim.contacts().pairs) / sim.n:.2f}  "
+                f"KE/E {ke:.2e}  {rate_steps:,.0f} steps/s  ETA {eta / 60:.1f} min"
+                if math.isfinite(eta) else
+                f"[load {k + 1}/{len(self.program)}] p_ext {p_ext:.3g} N/m  p/p_ext {p / p_ext:6.3f}"
+                f"  e {sim.void_ratio():.3f}  KE/E {ke:.2e}  {rate_steps:,.0f} steps/s")
+
+    def run(self) -> list[dict]:
+        """Run (or finish) the whole program; returns the load-step rows."""
+        from .simulation import SimulationError
+
+        self._start()
+        sim, out, ld = self.sim, self.cfg.output, self.cfg.loading
+        try:
+            for k in range(self.state["load_step"], len(self.program)):
+                p_ext = self.program[k]
+                if self.state["load_step"] != k:
+                    self.state = {"load_step": k, "steps_in_load": 0, "calm": 0, "wall_s": 0.0}
+                calm = self.state["calm"]
+                sim.set_servo(p_ext, rate_cap(p_ext, self.model.mass,
+                                              self.cfg.controller.max_inertial_number))
+                sim.calm[None] = calm
+                self.progress.event(f"load step {k + 1}/{len(self.program)}: p_ext = {p_ext:.4g} N/m")
+                equilibrated = False
+                while self.state["steps_in_load"] < ld.max_steps:
+                    step = int(sim.step[None])
+                    targets = [ld.max_steps - self.state["steps_in_load"]]
+                    for every in (out.snapshot_every, out.frame_every if self.frames else 0):
+                        if every > 0:
+                            targets.append(every - step % every)
+                    n = min(targets)
+                    t0 = time.perf_counter()
+                    done = sim.run(n, stop_when_calm=True)
+                    dt = time.perf_counter() - t0
+                    self.state["steps_in_load"] += done
+                    self.state["wall_s"] += dt
+                    step = int(sim.step[None])
+                    if int(sim.calm[None]) >= ld.window:
+                        equilibrated = True
+                        break
+                    snap = None
+                    if out.snapshot_every > 0 and step % out.snapshot_every == 0:
+                        _, snap = self._snapshot("periodic")
+                    if self.frames and out.frame_every > 0 and step % out.frame_every == 0:
+                        self._frame(snap or self._snapshot_like())
+                    self.progress.line(self._status(k, p_ext, done / dt if dt > 0 else 0.0))
+                row = self._record(k, p_ext, equilibrated)
+                msg = "equilibrated" if equilibrated else (
+                    f"NOT equilibrated within max_steps = {ld.max_steps} (recorded as such)")
+                self.progress.event(
+                    f"load step {k + 1} {msg}: p = {row['p']:.4g} N/m (p_ext {p_ext:.4g}), "
+                    f"e = {row['e']:.4f}, z = {row['z']:.3f}, z_nr = {row['z_without_rattlers']:.3f}, "
+                    f"steps = {row['steps']}, wall = {row['wall_s']:.1f} s")
+        except SimulationError as exc:
+            last = exc.state
+            np.savez(self.out / "last_good_state.npz", **{k: v for k, v in last.items()})
+            self.progress.event(f"ERROR: {exc} Saved it to {self.out / 'last_good_state.npz'}; "
+                                "the run file keeps every snapshot written so far (--resume "
+                                "restarts from the last one).")
+            raise
+        finally:
+            self.writer.close()
+            self.progress.close()
+        return self.rows
+
+    def _snapshot_like(self):
+        """Positions and contacts for a frame without writing a snapshot."""
+        from types import SimpleNamespace
+
+        st, c = self.sim.state(), self.sim.contacts()
+        return SimpleNamespace(step=st["step"], position=st["position"], box=st["box"],
+                               contact_pairs=c.pairs, contact_normal_force=c.normal_force,
+                               contact_branch=c.branch)
+
+
+def post_process(out_dir, quiet: bool = False) -> None:
+    """Cells, figures, animation and the HTML report of a finished (or partial) run."""
+    import contextlib
+    import io
+
+    from .cellfile import cells_command
+    from .figures import make_figures
+    from .render import make_animation
+    from .report import report_command
+
+    out = Path(out_dir)
+    run = str(out / RUN_FILE)
+    sink = io.StringIO() if quiet else None
+    with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
+        cells_command(run, as_json=False, out=None)
+        make_figures([run], str(out / "figures"), log=(lambda *a: None) if quiet else print)
+        if (out / "frames").is_dir():
+            make_animation(out)
+        report_command([run], out=str(out / "report.html"))
+
+
+def run_command(args) -> int:
+    """``taichi-dem run CONFIG --out DIR [--resume | --overwrite] [--quiet] [--no-render]``."""
+    from .simulation import SimulationError
+
+    if args.resume and args.overwrite:
+        raise ValueError("--resume and --overwrite exclude each other")
+    mode = "resume" if args.resume else "overwrite" if args.overwrite else "new"
+    text = None
+    cfg = None
+    if mode != "resume":
+        path = Path(args.config)
+        cfg = config_mod.load(path)
+        text = path.read_text()
+        overrides = {}
+        if args.arch:
+            overrides["arch"] = args.arch
+        if args.threads:
+            overrides["threads"] = args.threads
+        if overrides:
+            cfg = cfg.replace(backend=overrides)
+    else:
+        cfg = config_mod.load(args.config)  # validated; the run file's own config is used
+    render = not args.no_render
+    job = Oedometer(cfg, args.out, mode=mode, quiet=args.quiet, render=render, config_toml=text)
+    try:
+        rows = job.run()
+    except SimulationError as exc:
+        print(f"taichi-dem run: {exc}", file=sys.stderr)
+        return 3
+    if job.render:
+        post_process(args.out, quiet=args.quiet)
+    if not args.quiet:
+        bad = [r["index"] for r in rows if not r["equilibrated"]]
+        print(f"done: {len(rows)} load steps in {args.out}/{RUN_FILE}"
+              + (f"; NOT equilibrated: load steps {bad}" if bad else ""), file=sys.stderr)
+    return 0
