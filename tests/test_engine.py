@@ -1,0 +1,489 @@
+"""Simulation-level physics: restitution, adhesive equilibrium, friction, Newton's third law,
+momentum and energy conservation, stress tensor, derived quantities, blow-up guards and the
+compile-time model selection. All on the CPU backend (1 thread, f64) with 2..40 discs."""
+
+import math
+
+import numpy as np
+import pytest
+
+from taichi_dem import config, forces, model
+from taichi_dem.simulation import Simulation, SimulationError
+
+QUIET = dict(warn=lambda *a: None)
+BASE = config.Config()
+R = BASE.physics.radius
+L = 20 * R
+BOX = np.array([L, L])
+
+
+def make(cfg, x, v=None, w=None, box=BOX):
+    return Simulation(cfg, np.asarray(x, float), box, v, w, **QUIET)
+
+
+def analytic_restitution(md):
+    m_eff = md.mass / 2
+    zeta = md.cn / (2 * math.sqrt(m_eff * md.kn))
+    return math.exp(-math.pi * zeta / math.sqrt(1 - zeta**2)), zeta
+
+
+def restitutions(sim, v0=1e-4, phases=12):
+    """Head-on collisions started at `phases` contact-onset phases within one step."""
+    md = sim.model
+    e_an, zeta = analytic_restitution(md)
+    t_c = math.pi / math.sqrt(md.kn / (md.mass / 2)) / math.sqrt(1 - zeta**2)
+    out = []
+    for ph in np.arange(phases) / phases:
+        gap = 0.01 * R + ph * 2 * v0 * md.dt
+        x = [[5 * R, 10 * R], [7 * R + gap, 10 * R]]
+        sim.set_state(np.array(x), BOX, np.array([[v0, 0.0], [-v0, 0.0]]))
+        sim.run(int((gap / (2 * v0) + 2 * t_c) / md.dt))
+        assert len(sim.contacts().pairs) == 0  # separated again
+        st = sim.state()
+        dv = st["velocity"][1] - st["velocity"][0]
+        assert abs(dv[1]) == 0.0
+        out.append(dv[0] / (2 * v0))
+    return np.array(out), e_an
+
+
+# ---- restitution (DLVO off) ---------------------------------------------------------------------
+NODLVO = BASE.replace(physics={"dlvo": False, "tangential": False},
+                      numerics={"max_overlap": 0.2})  # 0.2 R: the blow-up test below uses it
+
+
+@pytest.fixture(scope="module")
+def sim_plain():
+    return make(NODLVO, [[5 * R, 10 * R], [8 * R, 10 * R]])
+
+
+def test_restitution_default_dt(sim_plain):
+    """Default dt (dt_safety 0.1): per-collision error depends on the contact-onset phase (the
+    dashpot switches on mid-step); it is up to ~1.8 % here, the phase average is within 0.3 %."""
+    e, e_an = restitutions(sim_plain)
+    assert e_an == pytest.approx(0.8146, abs=1e-4)  # zeta = 0.065
+    assert np.mean(e) == pytest.approx(e_an, rel=3e-3)
+    assert np.max(np.abs(e / e_an - 1)) < 0.02
+
+
+def test_restitution_within_one_percent_at_half_default_dt():
+    sim = make(NODLVO.replace(numerics={"dt_safety": 0.05}), [[5 * R, 10 * R], [8 * R, 10 * R]])
+    e, e_an = restitutions(sim)
+    assert np.max(np.abs(e / e_an - 1)) < 0.01
+
+
+def test_restitution_with_tangential_on_default_dt():
+    """Tangential on: head-on, so no tangential force; its stiffer rolling mode makes the default
+    dt 0.055 of the normal limit, and every phase is within 1 %."""
+    cfg = BASE.replace(physics={"dlvo": False})
+    sim = make(cfg, [[5 * R, 10 * R], [8 * R, 10 * R]])
+    e, e_an = restitutions(sim)
+    assert np.max(np.abs(e / e_an - 1)) < 0.01
+    assert np.all(sim.state()["angular_velocity"] == 0)
+
+
+def test_dlvo_and_tangential_compiled_out(sim_plain):
+    """dlvo = tangential = false: no force across a gap inside the list radius, no torque."""
+    x = np.array([[5 * R, 10 * R], [7.1 * R, 10 * R]])
+    sim_plain.set_state(x, BOX)
+    assert sim_plain.npairs[None] == 1  # 0.1 R gap < skin: listed
+    assert np.all(sim_plain.force.to_numpy() == 0)
+    # sliding contact with spin: normal force only, torque zero, spin unchanged
+    x = np.array([[5 * R, 10 * R], [6.95 * R, 10 * R]])
+    v = np.array([[0.0, -1e-4], [0.0, 1e-4]])
+    sim_plain.set_state(x, BOX, v, np.array([1e4, -3e4]))
+    f = sim_plain.force.to_numpy()
+    assert np.all(f[:, 1] == 0) and f[0, 0] < 0
+    assert np.all(sim_plain.torque.to_numpy() == 0)
+    sim_plain.run(5)
+    assert np.all(sim_plain.state()["angular_velocity"] == [1e4, -3e4])
+    c = sim_plain.contacts()
+    assert np.all(c.tangential_force == 0)
+
+
+# ---- adhesive pair at rest, friction, stress (default model: DLVO + tangential + rotation) ------
+FAR = [15 * R, 3 * R]  # third disc, out of range of the pair
+
+
+@pytest.fixture(scope="module")
+def sim_full():
+    return make(BASE, [[5 * R, 10 * R], [7 * R, 10 * R], FAR])
+
+
+def test_adhesive_pair_settles_at_delta0(sim_full):
+    md = sim_full.model
+    sim_full.set_state(np.array([[5 * R, 10 * R], [7 * R, 10 * R], FAR]), BOX)
+    sim_full.run(2500)
+    c = sim_full.contacts()
+    assert c.pairs.tolist() == [[0, 1]]
+    overlap = 2 * R - np.linalg.norm(c.branch[0])
+    assert md.delta0 == pytest.approx(3.31e-10, rel=5e-3)
+    assert overlap == pytest.approx(md.delta0, rel=1e-3)
+    assert abs(c.normal_force[0]) < 1e-3 * md.pull_off  # contact + DLVO balance
+    assert sim_full.kinetic_energy() < 1e-8 * md.adhesion_energy
+
+
+def _pair_at_delta0(sim, vt):
+    """Discs 0, 1 at the adhesive equilibrium, pushed tangentially (relative speed vt along y)."""
+    md = sim.model
+    x = np.array([[5 * R, 10 * R], [7 * R - md.delta0, 10 * R], FAR])
+    v = np.array([[0.0, -vt / 2], [0.0, vt / 2], [0.0, 0.0]])
+    sim.set_state(x, BOX, v)
+
+
+def _friction_trace(sim, steps):
+    md = sim.model
+    out = []
+    for _ in range(steps):
+        sim.run(1)
+        c = sim.contacts()
+        assert c.pairs.tolist() == [[0, 1]]
+        # the DLVO part of the normal force is the cap F(0) = -F0 while touching
+        fn_contact = c.normal_force[0] + md.pull_off
+        out.append((c.tangential_force[0], fn_contact))
+    return np.array(out)
+
+
+def test_friction_slides_at_mu_fn(sim_full):
+    md = sim_full.model
+    assert md.mu == 0.5
+    _pair_at_delta0(sim_full, 2e-3)
+    tr = _friction_trace(sim_full, 4)  # (the orbiting pair is pulled apart a few steps later)
+    ft, fn = tr[:, 0], tr[:, 1]
+    assert np.all(fn > 0)
+    assert np.all(np.abs(ft) <= md.mu * fn * (1 + 1e-12))
+    # first steps: trial force cs vt = 2e-11 N > mu F0 = 1.7e-11 N: slides on the bound
+    np.testing.assert_allclose(np.abs(ft[:2]), md.mu * fn[:2], rtol=1e-12)
+    # disc 1 moves +y relative to 0: friction on 0 pushes it along +y = +t (n = +x)
+    assert ft[0] > 0
+    # the friction torque spins both discs the same way (rolling), reducing the slip
+    w = sim_full.state()["angular_velocity"]
+    assert w[0] > 0 and w[1] > 0 and w[2] == 0
+
+
+def test_friction_sticks_below_mu_fn(sim_full):
+    md = sim_full.model
+    _pair_at_delta0(sim_full, 1e-5)
+    tr = _friction_trace(sim_full, 10)
+    ft, fn = tr[:, 0], tr[:, 1]
+    assert np.all(np.abs(ft) < 0.1 * md.mu * fn)
+    assert ft[0] > 0
+    h = sim_full.history()
+    assert h[0].tolist() == [[0, 1]] and np.any(h[1] != 0)
+
+
+def test_friction_mu10_sticks_where_mu05_slides():
+    cfg = BASE.replace(physics={"friction": 10.0})
+    sim = make(cfg, [[5 * R, 10 * R], [7 * R, 10 * R], FAR])
+    md = sim.model
+    _pair_at_delta0(sim, 2e-3)
+    tr = _friction_trace(sim, 4)
+    ft, fn = tr[:, 0], tr[:, 1]
+    assert np.all(np.abs(ft) < md.mu * fn)
+    assert np.max(np.abs(ft) / fn) > 0.5  # above what mu = 0.5 would allow: it sticks
+
+
+def _numpy_pair_forces(md, x, v, w, box):
+    """Pair forces of all pairs within r_cut at a state, hist_dt = 0 (as after set_state)."""
+    rows = []
+    n = len(x)
+    table = forces.dlvo_table_np(md.dlvo_table, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut)
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = x[j] - x[i]
+            d -= box * np.round(d / box)
+            r = np.linalg.norm(d)
+            h = r - 2 * R
+            if h >= md.h_cut:
+                continue
+            nrm = d / r
+            t = np.array([-nrm[1], nrm[0]])
+            fn = float(forces.dlvo_force_tabulated_np(h, table, md.h_cut))
+            ft = 0.0
+            if h < 0:
+                vrel = v[j] - v[i]
+                fc = float(forces.normal_contact_force_np(-h, vrel @ nrm, md.kn, md.cn))
+                fn += fc
+                vt = vrel @ t - R * (w[i] + w[j])
+                ft = float(forces.tangential_force_np(0.0, vt, 0.0, fc, md.ks, md.cs, md.mu)[0])
+            rows.append((i, j, d, fn, ft, -fn * nrm + ft * t))
+    return rows
+
+
+def _hand_made():
+    x0 = np.array([5 * R, 10 * R])
+    x1 = x0 + [2 * R - 0.05 * R, 0]
+    a = math.radians(70)
+    x2 = x0 + (2 * R - 0.03 * R) * np.array([math.cos(a), math.sin(a)])
+    x = np.array([x0, x1, x2])
+    v = np.array([[1e-5, -2e-5], [-3e-5, 1e-5], [0.0, 4e-5]])
+    w = np.array([2e3, -1e3, 5e2])
+    return x, v, w
+
+
+def test_stress_tensor_and_contacts_of_hand_made_configuration(sim_full):
+    md = sim_full.model
+    x, v, w = _hand_made()
+    sim_full.set_state(x, BOX, v, w)
+    rows = _numpy_pair_forces(md, x, v, w, BOX)
+    assert [(i, j) for i, j, *_ in rows] == [(0, 1), (0, 2), (1, 2)]  # 1-2: DLVO only
+    area = L * L
+    sigma = np.zeros((2, 2))
+    for i, j, d, fn, ft, f in rows:
+        sigma -= np.outer(f, d) / area
+    sigma += md.mass * np.einsum("ni,nj->ij", v, v) / area
+    sigma = 0.5 * (sigma + sigma.T)
+    got = sim_full.stress_tensor()
+    scale = np.abs(sigma).max()
+    np.testing.assert_allclose(got, sigma, rtol=1e-10, atol=1e-12 * scale)
+    assert got[0, 1] == got[1, 0]
+    assert sim_full.pressure() == pytest.approx(0.5 * np.trace(sigma), rel=1e-10)
+    # contacts(): touching pairs only, original ids, forces and branch vectors
+    c = sim_full.contacts()
+    assert c.pairs.tolist() == [[0, 1], [0, 2]]
+    for k, (i, j, d, fn, ft, f) in enumerate(rows[:2]):
+        assert c.normal_force[k] == pytest.approx(fn, rel=1e-10)
+        assert c.tangential_force[k] == pytest.approx(ft, rel=1e-10, abs=1e-25)
+        np.testing.assert_allclose(c.branch[k], d, rtol=1e-12)
+    assert np.all(c.tangential_force != 0)
+    # per-disc forces and torques are the sums of the pair forces
+    F = np.zeros((3, 2))
+    T = np.zeros(3)
+    for i, j, d, fn, ft, f in rows:
+        F[i] += f
+        F[j] -= f
+        T[i] += R * ft
+        T[j] += R * ft
+    pid = sim_full.particle_id.to_numpy()
+    np.testing.assert_allclose(sim_full.force.to_numpy()[np.argsort(pid)], F, rtol=1e-10,
+                               atol=1e-12 * np.abs(F).max())
+    np.testing.assert_allclose(sim_full.torque.to_numpy()[np.argsort(pid)], T, rtol=1e-10,
+                               atol=1e-12 * np.abs(T).max())
+    # coordination, void ratio, kinetic energy, max overlap
+    assert sim_full.coordination().tolist() == [2, 1, 1]
+    e = (L * L - 3 * math.pi * R**2) / (3 * math.pi * R**2)
+    assert sim_full.void_ratio() == pytest.approx(e, rel=1e-14)
+    ke = 0.5 * md.mass * np.sum(v**2) + 0.5 * md.inertia * np.sum(w**2)
+    assert sim_full.kinetic_energy() == pytest.approx(ke, rel=1e-12)
+    assert sim_full.max_overlap() == pytest.approx(0.05 * R, rel=1e-9)
+
+
+def test_state_round_trip_with_history(sim_full):
+    """set_state(**state()) including the tangential history reproduces the forces."""
+    _pair_at_delta0(sim_full, 1e-5)
+    sim_full.run(7)
+    st = sim_full.state()
+    assert len(st["history"][0]) == 1
+    f_before = sim_full.contacts()
+    sim_full.set_state(st["position"], st["box"], st["velocity"], st["angular_velocity"],
+                       history=st["history"], step=st["step"], time=st["time"])
+    h = sim_full.history()
+    np.testing.assert_array_equal(h[0], st["history"][0])
+    np.testing.assert_allclose(h[1], st["history"][1], rtol=1e-12)
+    assert sim_full.contacts().tangential_force[0] != 0
+    assert np.sign(sim_full.contacts().tangential_force[0]) == np.sign(f_before.tangential_force[0])
+
+
+# ---- Newton's third law and momentum in a random periodic packing -------------------------------
+NPACK = 40
+
+
+@pytest.fixture(scope="module")
+def packing(random_discs):
+    rng = np.random.default_rng(2024)
+    side = math.sqrt(NPACK * math.pi * R**2 / 0.45)
+    box = np.array([side, side])
+    x = random_discs(NPACK, box, R, 1.97 * R, rng)
+    v = rng.normal(0, 2e-4, (NPACK, 2)) + [1e-4, -5e-5]  # net drift: momentum not zero
+    w = rng.normal(0, 1e4, NPACK)
+    sim = Simulation(BASE, x, box, v, w, **QUIET)
+    return sim, x, v, w, box
+
+
+def test_newton_third_law_and_momentum(packing):
+    sim, x, v, w, box = packing
+    sim.set_state(x, box, v, w)
+    sim.set_servo(None)
+    md = sim.model
+    p0 = md.mass * v.sum(axis=0)
+    pscale = md.mass * np.abs(v).sum()
+    touched = 0
+    for _ in range(10):
+        sim.run(200)
+        F = sim.force.to_numpy()
+        fscale = np.abs(F).sum()
+        assert fscale > 0
+        assert np.all(np.abs(F.sum(axis=0)) <= 1e-13 * fscale)
+        k = int(sim.npairs[None])
+        p = md.mass * sim.state()["velocity"].sum(axis=0)
+        np.testing.assert_allclose(p, p0, rtol=0, atol=1e-12 * pscale)
+        touched = max(touched, len(sim.contacts().pairs))
+    assert touched >= 5  # the check saw real contacts
+    assert np.all(sim.state()["box"] == box)
+    assert sim.rebuilds > 1
+
+
+def _buffer_mismatch(sim):
+    """Relative difference between the per-disc forces and the sums of the pair buffer."""
+    F = sim.force.to_numpy()
+    k = int(sim.npairs[None])
+    pi = sim.pb.pair_i.to_numpy()[:k]
+    pj = sim.pb.pair_j.to_numpy()[:k]
+    pf = sim.pb.force.to_numpy()[:k]
+    G = np.zeros_like(F)
+    np.add.at(G, pi, pf)
+    np.add.at(G, pj, -pf)
+    return np.abs(F - G).max() / np.abs(F).max()
+
+
+def test_pair_buffer_matches_list_after_run(packing):
+    """After run() returns, the pair buffer's forces belong to the current list (+f on i, -f on j
+    sum to the per-disc forces), also when the chunk ended with a neighbour-list rebuild."""
+    sim, x, v, w, box = packing
+    sim.set_state(x, box, v, w)
+    bad = []
+    for _ in range(120):
+        r0 = sim.rebuilds
+        sim.run(1)
+        mis = _buffer_mismatch(sim)
+        if mis > 1e-12:
+            bad.append((int(sim.step[None]), sim.rebuilds - r0, mis))
+    assert not bad, f"stale pair buffer after run() (step, rebuilt, mismatch): {bad[:5]}"
+
+
+def test_observers_consistent_after_run(random_discs):
+    """Undamped, frictionless: contact forces and stress are functions of the positions only,
+    so contacts() and stress_tensor() after any run() must equal the numpy laws."""
+    cfg = BASE.replace(physics={"cn": 0.0, "cs": 0.0, "tangential": False},
+                       numerics={"dlvo_table": 0})
+    rng = np.random.default_rng(5)
+    n = 30
+    side = math.sqrt(n * math.pi * R**2 / 0.45)
+    box = np.array([side, side])
+    x = random_discs(n, box, R, 1.99 * R, rng)
+    sim = Simulation(cfg, x, box, rng.normal(0, 2e-4, (n, 2)), **QUIET)
+    md = sim.model
+    bad = []
+    for call in range(60):
+        r0 = sim.rebuilds
+        sim.run(1 + call % 7)
+        st = sim.state()
+        p, b = st["position"], st["box"]
+        i, j = np.triu_indices(n, 1)
+        d = p[j] - p[i]
+        d -= b * np.round(d / b)
+        r = np.sqrt(np.einsum("ij,ij->i", d, d))
+        h = r - 2 * R
+        fn = (forces.dlvo_force_np(h, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut)
+              + md.kn * np.maximum(-h, 0))
+        f_i = -(fn / r)[:, None] * d
+        sigma = -np.einsum("ka,kb->ab", f_i, d) / (b[0] * b[1])
+        sigma += md.mass * np.einsum("na,nb->ab", st["velocity"], st["velocity"]) / (b[0] * b[1])
+        got = sim.stress_tensor()
+        c = sim.contacts()
+        touch = {(int(a), int(bb)): f for a, bb, f in zip(i[h < 0], j[h < 0], fn[h < 0])}
+        want = np.array([touch[tuple(pq)] for pq in c.pairs.tolist()])
+        ok = (np.allclose(got, sigma, rtol=1e-9, atol=1e-9 * np.abs(sigma).max())
+              and np.allclose(c.normal_force, want, rtol=1e-9, atol=1e-9 * md.pull_off))
+        if not ok:
+            bad.append((int(sim.step[None]), sim.rebuilds - r0))
+    assert not bad, f"contacts()/stress_tensor() stale after run() at (step, rebuilds): {bad[:8]}"
+
+
+# ---- energy conservation without damping: second order in dt ------------------------------------
+def _energy(sim):
+    md = sim.model
+    st = sim.state()
+    x, box = st["position"], st["box"]
+    ke = 0.5 * md.mass * np.sum(st["velocity"] ** 2)
+    i, j = np.triu_indices(len(x), 1)
+    d = x[j] - x[i]
+    d -= box * np.round(d / box)
+    h = np.sqrt(np.einsum("ij,ij->i", d, d)) - 2 * R
+    pe = 0.5 * md.kn * np.sum(np.maximum(-h, 0) ** 2)
+    pe += sum(forces.dlvo_energy_np(g, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut, n=20001)
+              for g in h if g < md.h_cut)
+    return ke + pe
+
+
+def test_energy_drift_second_order():
+    undamped = BASE.replace(physics={"cn": 0.0, "cs": 0.0, "tangential": False},
+                            numerics={"dlvo_table": 0})
+    limit = model.build_model(undamped).dt_limit
+    x = np.array([[5 * R, 10 * R], [7.3 * R, 10 * R]])  # at rest, 0.3 R apart: attract, bounce
+    drift = []
+    T = 2e-5  # several bounces through the contact and the DLVO switch region
+    for dt in (0.1 * limit, 0.05 * limit):
+        sim = make(undamped.replace(numerics={"dt": dt}), x)
+        e0 = _energy(sim)
+        assert e0 < 0
+        steps = int(round(T / dt)) // 40
+        dev = []
+        saw_contact = False
+        for _ in range(40):
+            sim.run(steps)
+            dev.append(_energy(sim) - e0)
+            saw_contact |= sim.max_overlap() > 0
+        assert saw_contact
+        drift.append(np.max(np.abs(dev)))
+    ratio = drift[0] / drift[1]
+    assert 3.0 < ratio < 5.0, (drift, ratio)
+    assert drift[0] < 0.2 * abs(e0)
+
+
+# ---- blow-up guards --------------------------------------------------------------------------
+def test_too_fast_stops_with_last_good_state(sim_plain):
+    md = sim_plain.model
+    vmax = 0.05 * R / md.dt
+    x = np.array([[5 * R, 10 * R], [12 * R, 10 * R]])
+    v = np.array([[3 * vmax, 0.0], [0.0, 0.0]])
+    sim_plain.set_state(x, BOX, v)
+    with pytest.raises(SimulationError) as exc:
+        sim_plain.run(50)
+    msg = str(exc.value)
+    assert "moved more than 0.05 R" in msg and "stability limit" in msg and "step 1" in msg
+    st = exc.value.state
+    assert st["step"] == 0
+    np.testing.assert_array_equal(st["position"], x)
+    np.testing.assert_array_equal(st["velocity"], v)
+
+
+def test_overlap_guard_mid_run(sim_plain):
+    """max_overlap = 0.2 R here: a 1e-3 m/s head-on collision reaches ~0.3 R."""
+    big = np.array([40 * R, 40 * R])
+    x = np.array([[5 * R, 20 * R], [15 * R, 20 * R]])
+    v = np.array([[1e-3, 0.0], [-1e-3, 0.0]])
+    sim_plain.set_state(x, big, v)
+    sim_plain.run(100)
+    good = sim_plain.state()
+    with pytest.raises(SimulationError) as exc:
+        sim_plain.run(1000)
+    assert "overlap exceeded numerics.max_overlap" in str(exc.value)
+    st = exc.value.state
+    err_step = int(str(exc.value).split("stopped at step ")[1].split(":")[0])
+    # chunks end at list rebuilds too: the last good state is the start of the failing chunk
+    assert good["step"] <= st["step"] < err_step and np.all(np.isfinite(st["position"]))
+    assert f"last good state (step {st['step']})" in str(exc.value)
+    gap = np.linalg.norm(st["position"][1] - st["position"][0]) - 2 * R
+    assert gap > -0.2 * R
+    # the last good state restarts cleanly
+    sim_plain.set_state(st["position"], st["box"], np.zeros((2, 2)), step=st["step"])
+    assert sim_plain.run(10) == 10
+
+
+def test_bad_state_is_refused(sim_plain):
+    x = np.array([[5 * R, 10 * R], [np.nan, 10 * R]])
+    with pytest.raises(ValueError, match="position"):
+        sim_plain.set_state(x, BOX)
+    with pytest.raises(ValueError, match="smaller than 2 r_list"):
+        sim_plain.set_state(np.array([[R, R], [4 * R, R]]), np.array([3 * R, 3 * R]))
+
+
+def test_rotation_compiled_out():
+    cfg = BASE.replace(physics={"rotation": False})
+    x = np.array([[5 * R, 10 * R], [6.95 * R, 10 * R]])
+    v = np.array([[0.0, -1e-4], [0.0, 1e-4]])
+    sim = make(cfg, x, v)
+    sim.run(5)
+    assert np.all(sim.state()["angular_velocity"] == 0)
+    assert np.any(sim.torque.to_numpy() != 0)  # torque computed but not integrated
+    assert sim.contacts().tangential_force[0] != 0
