@@ -92,7 +92,7 @@ class Loading:
     kinetic_tol: float = 1e-4  # kinetic energy per disc / adhesion energy, -
     rate_tol: float = 0.02  # |box strain rate| / rate cap, -
     window: int = 2000  # steps all criteria must hold
-    max_steps: int = 400_000  # step budget per load step
+    max_steps: int = 1_000_000  # step budget per load step (compaction included in the first)
 
 
 @dataclass(frozen=True)

@@ -66,6 +66,9 @@ class Progress:
         self.log.write(time.strftime("%Y-%m-%d %H:%M:%S ") + text + "\n")
         self.line(text, force=True)
 
+    def log_only(self, text: str):
+        self.log.write(time.strftime("%Y-%m-%d %H:%M:%S ") + text + "\n")
+
     def close(self):
         self.log.close()
 
@@ -254,6 +257,7 @@ class Oedometer:
                     snap = None
                     if out.snapshot_every > 0 and step % out.snapshot_every == 0:
                         _, snap = self._snapshot("periodic")
+                        self.progress.log_only(self._status(k, p_ext, done / dt if dt > 0 else 0.0))
                     if self.frames and out.frame_every > 0 and step % out.frame_every == 0:
                         self._frame(snap or self._snapshot_like())
                     self.progress.line(self._status(k, p_ext, done / dt if dt > 0 else 0.0))
