@@ -21,8 +21,8 @@ def grid_shape(box, r_list: float, max_cells: tuple[int, int]) -> tuple[int, int
     """Cells per axis for a box (Lx, Ly) (m): floor(L / r_list), 1 if that is < 3, capped."""
     shape = []
     for length, cap in zip(box, max_cells):
-        n = int(math.floor(length / r_list))
-        shape.append(1 if n < 3 else min(n, cap))
+        n = min(int(math.floor(length / r_list)), cap)  # cap first: 2 cells would miss pairs
+        shape.append(1 if n < 3 else n)
     return shape[0], shape[1]
 
 

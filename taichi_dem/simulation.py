@@ -222,6 +222,7 @@ class Simulation:
         hd = np.zeros((0, 2)) if history is None else np.asarray(history[1], np.float64)
         self._load_old_history(hp, hd, position, box)
         self.rebuilds = 0  # the disc-sort schedule counts rebuilds since the last set_state
+        self._pending_rebuild = False
         self._rebuild(sort=False, keep_old=True)
         self._compute_forces(self.pb, 0)
         self._save_good()
@@ -371,9 +372,17 @@ class Simulation:
         self.rate[None] = [float(r) for r in rate]
 
     def run(self, steps: int, stop_when_calm: bool = False) -> int:
-        """Advance up to ``steps`` steps; returns the number done (fewer if calm was reached)."""
+        """Advance up to ``steps`` steps; returns the number done (fewer if calm was reached).
+
+        A neighbour-list rebuild requested by the last chunk is done at the start of the next
+        chunk (or call), so that the pair buffer, forces and stress seen between calls always
+        belong to the same list.
+        """
         done = 0
         while done < steps:
+            if self._pending_rebuild:
+                self._pending_rebuild = False
+                self._rebuild(sort=(self.rebuilds % self.sort_every == 0))
             self._save_good()
             want = min(self.chunk, steps - done)
             if self.threads == 1:
@@ -387,13 +396,13 @@ class Simulation:
                         break
             done += k
             code = int(self.stop[None])
+            self.stop[None] = 0
             if code & STOP_ERROR:
                 self._raise_error()
             if code & STOP_REBUILD:
-                self._rebuild(sort=(self.rebuilds % self.sort_every == 0))
+                self._pending_rebuild = True
             if stop_when_calm and (code & STOP_CALM):
                 break
-            self.stop[None] = 0
         return done
 
     def _raise_error(self):
