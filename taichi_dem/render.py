@@ -262,10 +262,15 @@ def _legend_strip(text: str, width: int) -> np.ndarray:
     except ImportError:  # pragma: no cover - pillow ships with matplotlib
         return strip
     if _FONT is None:
-        try:
-            _FONT = ImageFont.load_default(size=14)
-        except TypeError:  # old pillow
-            _FONT = ImageFont.load_default()
+        try:  # matplotlib's DejaVu Sans has the Greek letters of the captions (mu)
+            import matplotlib
+            _FONT = ImageFont.truetype(os.path.join(matplotlib.get_data_path(), "fonts", "ttf",
+                                                    "DejaVuSans.ttf"), 14)
+        except (ImportError, OSError):
+            try:
+                _FONT = ImageFont.load_default(size=14)
+            except TypeError:  # old pillow
+                _FONT = ImageFont.load_default()
     im = Image.fromarray(strip)
     ImageDraw.Draw(im).text((4, 4), text, fill=(0, 0, 0), font=_FONT)
     out = np.asarray(im).copy()
