@@ -121,13 +121,14 @@ class Oedometer:
         self.out.mkdir(parents=True, exist_ok=True)
         self.progress = Progress(self.out / "log.txt", self.quiet)
         snap = self.resume_from
+        # A resumed run is built from the same initial state as the uninterrupted one, then
+        # reloaded: Simulation sizes its cell grid (max_cells, the cap of grid_shape) from the box
+        # it is constructed with, and a different grid changes the pair order and so the bits.
+        st = self._initial_state()
+        self.sim = Simulation(self.cfg, st["position"], st["box"], st["velocity"], model=self.model)
         if snap is None:
-            st = self._initial_state()
-            self.sim = Simulation(self.cfg, st["position"], st["box"], st["velocity"], model=self.model)
             self.state = {"load_step": 0, "steps_in_load": 0, "calm": 0, "wall_s": 0.0}
         else:
-            self.sim = Simulation(self.cfg, snap.position, snap.box, snap.velocity,
-                                  snap.angular_velocity, model=self.model)
             ctl = snap.controller
             self._reload(snap.position, snap.box, snap.velocity, snap.angular_velocity,
                          (snap.history_pairs, snap.history_displacement), snap.step, snap.time,

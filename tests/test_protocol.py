@@ -1,0 +1,466 @@
+"""The oedometer protocol (tracker issue 3): servo accuracy, equilibrium detector, load-step table,
+live reading, bitwise resume after SIGKILL, output/file errors, and a rendered run.
+
+Small scenes (N = 100) so the whole file runs in a few minutes on a loaded 2-core machine.
+
+Stress check of the load-step table: the table's stress includes the DLVO pairs that do not touch
+(they carry force too), so it is recomputed by loading the stored load-step snapshot (positions,
+velocities, spins, box and tangential history) into a fresh ``Simulation`` and calling
+``stress_tensor()``. That is not bitwise: the run measured the stress with the forces of its last
+step (dashpots evaluated with the half-step velocities), the fresh one with forces re-evaluated at
+the stored full-step velocities; at equilibrium the difference is small (measured ~6e-6 p; checked to 1e-4 p). Where DLVO
+is off, the stored contacts carry all the force and sigma = (1/A) [sum_c fn n (x) l - ft t (x) l
++ sum_i m v (x) v] is also recomputed in numpy from the snapshot alone.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from taichi_dem import cli
+from taichi_dem import config as config_mod
+from taichi_dem.controller import pressure_program, rate_cap
+from taichi_dem.model import build_model
+from taichi_dem.protocol import Oedometer
+from taichi_dem.snapshot import RunReader
+
+HERE = Path(__file__).parent
+WORKER = HERE / "_protocol_worker.py"
+CLI = [sys.executable, "-m", "taichi_dem.cli"]
+
+# cohesive: DLVO on, program as P_star; starts at phi = 0.45 so compaction is short
+COHESIVE = """
+[system]
+n = 100
+packing_fraction = 0.45
+seed = 3
+[loading]
+P_star = [0.5, 1.0]
+window = 500
+max_steps = 200000
+[output]
+snapshot_every = 2000
+frame_every = 0
+render = false
+"""
+# cohesionless: p ~ k_n 0.01 R / (2R) = 5e-4 N/m gives overlaps of ~1 % of R
+DRY = """
+[system]
+n = 100
+packing_fraction = 0.45
+seed = 4
+[physics]
+dlvo = false
+[loading]
+pressure = [5e-4, 1e-3]
+window = 500
+max_steps = 200000
+[output]
+snapshot_every = 2000
+frame_every = 0
+render = false
+"""
+# an agitated cohesionless gas whose box grows past a cell boundary of the neighbour grid right
+# after the start (initial box 14.9995 r_list wide, 15.01 r_list at the first snapshot): the
+# resume regression of the grid cap (max_cells), see test_kill_resume_bitwise
+GAS = """
+[system]
+n = 100
+packing_fraction = 0.2885034071232759
+seed = 5
+initial_speed = 6e-4
+[physics]
+dlvo = false
+[loading]
+pressure = [2e-5]
+window = 500
+max_steps = 8000
+[output]
+snapshot_every = 1000
+frame_every = 0
+render = false
+"""
+# Simulations and runs are kept alive for the whole module: with objects freed and rebuilt in one
+# process, Taichi template kernels were seen to fail to compile once (flaky TaichiCompilationError
+# "'PairBuffer' object has no attribute '__getitem__'" in Simulation._permute), which looks like an
+# id() reuse in Taichi's template-argument cache; keeping them alive avoids reused ids.
+_KEEP: list = []
+SCENES = {"cohesive": COHESIVE, "dry": DRY, "gas": GAS}
+
+
+def _write(tmp: Path, name: str, text: str) -> Path:
+    tmp.mkdir(parents=True, exist_ok=True)
+    p = tmp / f"{name}.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    """{name: (config path, Config)}."""
+    d = tmp_path_factory.mktemp("configs")
+    return {k: (p := _write(d, k, v), config_mod.load(p)) for k, v in SCENES.items()}
+
+
+@pytest.fixture(scope="module")
+def reference(scenes, tmp_path_factory):
+    """Uninterrupted in-process runs, computed once: {name: out dir}."""
+    done = {}
+
+    def get(name):
+        if name not in done:
+            out = tmp_path_factory.mktemp(f"ref_{name}")
+            cfg_path, cfg = scenes[name]
+            job = Oedometer(cfg, out, mode="overwrite", quiet=True, render=False,
+                            config_toml=cfg_path.read_text())
+            job.run()
+            _KEEP.append(job)
+            done[name] = out
+        return done[name]
+
+    return get
+
+
+def _table(out) -> dict:
+    with RunReader(Path(out) / "run.h5") as r:
+        return r.load_steps()
+
+
+def _fresh_sim(cfg, snap):
+    """A new Simulation holding a stored snapshot (with tangential history and box rate)."""
+    from taichi_dem.simulation import Simulation
+
+    sim = Simulation(cfg, snap.position, snap.box, snap.velocity, snap.angular_velocity)
+    sim.set_state(snap.position, snap.box, snap.velocity, snap.angular_velocity,
+                  history=(snap.history_pairs, snap.history_displacement), step=snap.step,
+                  time=snap.time, rate=(snap.controller["rate_x"], snap.controller["rate_y"]))
+    _KEEP.append(sim)
+    return sim
+
+
+# ---------------------------------------------------------------------------------- controller
+@pytest.mark.parametrize("name", ["cohesive", "dry"])
+def test_controller_reaches_and_holds_p_ext(name, scenes, reference):
+    _, cfg = scenes[name]
+    model = build_model(cfg)
+    program = pressure_program(cfg, model.pull_off)
+    t = _table(reference(name))
+    tol = cfg.loading.pressure_tol
+    assert len(t["index"]) == len(program)
+    assert np.array_equal(t["p_ext"], program)
+    assert np.all(t["equilibrated"] == 1), t["steps"]
+    err = np.abs(t["p"] - t["p_ext"]) / t["p_ext"]
+    print(f"{name}: |p - p_ext| / p_ext at the load steps = {err}")
+    assert np.all(err <= tol)
+    if name == "dry":  # the chosen pressure gives overlaps of about 1 % of R
+        assert np.all((t["max_overlap_over_R"] > 0.002) & (t["max_overlap_over_R"] < 0.05))
+        assert np.all(np.isnan(t["P_star"]))
+    else:
+        assert np.allclose(t["P_star"], cfg.loading.P_star, rtol=1e-12)
+    # holds: continue the last load step from its snapshot with the servo on for 4 windows
+    with RunReader(reference(name) / "run.h5") as r:
+        snap = r.load_step_snapshot(len(program) - 1)
+    sim = _fresh_sim(cfg, snap)
+    pe = program[-1]
+    sim.set_servo(pe, rate_cap(pe, model.mass, cfg.controller.max_inertial_number))
+    worst = 0.0
+    for _ in range(4 * cfg.loading.window // 50):
+        sim.run(50)
+        worst = max(worst, abs(sim.pressure() - pe) / pe)
+    print(f"{name}: worst |p - p_ext| / p_ext over {4 * cfg.loading.window} further steps = {worst:.2e}")
+    assert worst <= tol
+    assert int(sim.calm[None]) >= cfg.loading.window  # still calm
+
+
+# ---------------------------------------------------------------------------------- detector
+def test_detector_rejects_a_moving_state(scenes, reference):
+    """Large random velocities on an equilibrated sample: calm stays 0 while it moves."""
+    _, cfg = scenes["cohesive"]
+    model = build_model(cfg)
+    ld = cfg.loading
+    with RunReader(reference("cohesive") / "run.h5") as r:
+        snap = r.load_step_snapshot(0)
+    pe = pressure_program(cfg, model.pull_off)[0]
+    rng = np.random.default_rng(0)
+    # kinetic energy per disc ~ 1e4 kinetic_tol E: far above the criterion, far below blow-up
+    v = np.sqrt(2 * 1e4 * ld.kinetic_tol * model.energy_scale / model.mass)
+    snap.velocity = rng.normal(0, v / np.sqrt(2), snap.velocity.shape)
+    sim = _fresh_sim(cfg, snap)
+    sim.set_servo(pe, rate_cap(pe, model.mass, cfg.controller.max_inertial_number))
+    moving = 0
+    for _ in range(ld.window // cfg.controller.interval):
+        assert sim.run(cfg.controller.interval, stop_when_calm=True) == cfg.controller.interval
+        if sim.kinetic_energy() > ld.kinetic_tol * model.energy_scale * sim.n:
+            moving += 1
+            assert int(sim.calm[None]) == 0
+    assert moving >= 10
+    # and run(stop_when_calm=True) does not stop within a window
+    assert sim.run(ld.window, stop_when_calm=True) == ld.window
+
+    # a sample at rest far from p_ext (servo to 10 p_ext): never calm within two windows
+    snap.velocity = np.zeros_like(snap.velocity)
+    sim = _fresh_sim(cfg, snap)
+    sim.set_servo(10 * pe, rate_cap(10 * pe, model.mass, cfg.controller.max_inertial_number))
+    assert sim.run(2 * ld.window, stop_when_calm=True) == 2 * ld.window
+    assert int(sim.calm[None]) == 0
+
+
+def test_too_small_max_steps_is_recorded_not_equilibrated(scenes, tmp_path):
+    _, cfg = scenes["cohesive"]
+    cfg = cfg.replace(loading={"max_steps": 300}, output={"snapshot_every": 100})
+    job = Oedometer(cfg, tmp_path, quiet=True, render=False)
+    _KEEP.append(job)
+    rows = job.run()
+    t = _table(tmp_path)
+    assert [r["equilibrated"] for r in rows] == [0, 0]
+    assert np.array_equal(t["equilibrated"], [0, 0])
+    assert np.array_equal(t["steps"], [300, 300])
+    with RunReader(tmp_path / "run.h5") as r:
+        assert r.snapshot(-1).step == 600
+        assert r.n_snapshots == 6 + 2  # 3 periodic + 1 load-step snapshot per load step
+    assert "NOT equilibrated within max_steps = 300" in (tmp_path / "log.txt").read_text()
+
+
+# ---------------------------------------------------------------------------------- table
+def _prune_np(pairs: np.ndarray, n: int) -> np.ndarray:
+    """Remove discs with < 2 contacts until none is left (independent of cells.prune)."""
+    alive = np.ones(n, bool)
+    keep = np.ones(len(pairs), bool)
+    while True:
+        deg = np.bincount(pairs[keep].ravel(), minlength=n)
+        dead = alive & (deg < 2)
+        if not dead.any():
+            return keep
+        alive &= ~dead
+        keep &= alive[pairs[:, 0]] & alive[pairs[:, 1]]
+
+
+@pytest.mark.parametrize("name", ["cohesive", "dry"])
+def test_load_step_table_matches_its_snapshot(name, scenes, reference):
+    _, cfg = scenes[name]
+    model = build_model(cfg)
+    R = cfg.physics.radius
+    t = _table(reference(name))
+    with RunReader(reference(name) / "run.h5") as r:
+        for i in range(len(t["index"])):
+            snap = r.load_step_snapshot(i)
+            assert snap.kind == "load_step" and snap.load_step == i
+            assert r.snapshot(int(t["snapshot"][i])).step == snap.step
+            n = snap.position.shape[0]
+            solid = n * np.pi * R**2
+            assert t["e"][i] == pytest.approx((snap.box[0] * snap.box[1] - solid) / solid, rel=1e-12)
+            # contacts: the stored branch vectors are the minimum-image ones, all touching
+            pairs = snap.contact_pairs
+            d = snap.position[pairs[:, 1]] - snap.position[pairs[:, 0]]
+            d -= snap.box * np.round(d / snap.box)
+            assert np.allclose(d, snap.contact_branch, rtol=0, atol=1e-12 * R)
+            dist = np.sqrt((d * d).sum(1))
+            assert np.all(dist < 2 * R)
+            assert t["z"][i] == pytest.approx(2 * len(pairs) / n, rel=1e-12)
+            keep = _prune_np(pairs, n)
+            n_alive = len(np.unique(pairs[keep])) if keep.any() else 0
+            assert t["rattler_fraction"][i] == pytest.approx(1 - n_alive / n, abs=1e-12)
+            assert t["z_without_rattlers"][i] == pytest.approx(2 * keep.sum() / n_alive, rel=1e-12)
+            assert t["max_overlap_over_R"][i] == pytest.approx((2 * R - dist.min()) / R, rel=1e-9)
+            ke = 0.5 * model.mass * (snap.velocity**2).sum()
+            if model.rotation:
+                ke += 0.5 * model.inertia * (snap.angular_velocity**2).sum()
+            assert t["kinetic_energy"][i] == pytest.approx(ke, rel=1e-9)
+            # stress: a fresh Simulation from the snapshot (includes non-touching DLVO pairs)
+            p = t["p"][i]
+            assert p == pytest.approx(0.5 * (t["sxx"][i] + t["syy"][i]), rel=1e-14)
+            sig = _fresh_sim(cfg, snap).stress_tensor()
+            for key, val in (("sxx", sig[0, 0]), ("syy", sig[1, 1]), ("sxy", sig[0, 1])):
+                assert abs(t[key][i] - val) <= 1e-4 * abs(p), (key, t[key][i], val)
+            if not cfg.physics.dlvo:  # all force is in the stored contacts: numpy sum
+                nrm = d / dist[:, None]
+                tan = np.stack([-nrm[:, 1], nrm[:, 0]], 1)
+                f_i = -snap.contact_normal_force[:, None] * nrm + snap.contact_tangential_force[:, None] * tan
+                s = -np.einsum("ka,kb->ab", f_i, d) + model.mass * np.einsum(
+                    "ka,kb->ab", snap.velocity, snap.velocity)
+                s /= snap.box[0] * snap.box[1]
+                assert abs(t["sxx"][i] - s[0, 0]) <= 1e-4 * p
+                assert abs(t["syy"][i] - s[1, 1]) <= 1e-4 * p
+                # the tensor of the snapshot contacts is symmetric only in equilibrium
+                assert abs(t["sxy"][i] - 0.5 * (s[0, 1] + s[1, 0])) <= 1e-4 * p
+
+
+# ---------------------------------------------------------------------------------- live reading
+def test_reader_process_reads_while_a_run_writes(scenes, tmp_path):
+    # never equilibrates (window > max_steps): 3 x 60000 steps, snapshots every 2000
+    cfg_path = _write(tmp_path, "live", COHESIVE.replace("window = 500", "window = 1000000")
+                      .replace("max_steps = 200000", "max_steps = 60000")
+                      .replace("P_star = [0.5, 1.0]", "P_star = [0.5, 0.7, 1.0]"))
+    out = tmp_path / "out"
+    run_file = out / "run.h5"
+    writer = subprocess.Popen(CLI + ["run", str(cfg_path), "--out", str(out), "--quiet", "--no-render"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    reads = []
+    read_snap = [sys.executable, "-c",
+                 "import sys; from taichi_dem.snapshot import RunReader\n"
+                 "with RunReader(sys.argv[1]) as r:\n"
+                 "    k = r.n_snapshots; r.load_steps()\n"
+                 "    s = r.snapshot(-1) if k else None\n"
+                 "    print(k, s.step if k else 0, s.position.shape[0] if k else 0)",
+                 str(run_file)]
+    try:
+        deadline = time.monotonic() + 120
+        while writer.poll() is None and time.monotonic() < deadline:
+            if not run_file.exists():
+                time.sleep(0.2)
+                continue
+            for cmd in (CLI + ["summary", "--json", str(run_file)], read_snap):
+                res = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+                alive = writer.poll() is None
+                if res.returncode == 0 and alive:
+                    reads.append((cmd[-1] == str(run_file) and cmd is read_snap, res.stdout))
+                else:
+                    assert res.returncode == 0 or not alive, res.stderr
+    finally:
+        if writer.poll() is None:
+            writer.wait(timeout=120)
+    assert writer.returncode == 0, writer.stderr.read()
+    snap_reads = [s for is_snap, s in reads if is_snap and int(s.split()[0]) > 0]
+    assert snap_reads, "no snapshot read while the run was writing"
+    assert any(not is_snap for is_snap, _ in reads), "no summary read while the run was writing"
+    k, step, n = map(int, snap_reads[-1].split())
+    assert k >= 1 and n == 100 and step % 2000 == 0
+    t = _table(out)
+    assert len(t["index"]) == 3 and np.all(t["equilibrated"] == 0)
+
+
+# ---------------------------------------------------------------------------------- resume
+def _kill_point(name, reference):
+    if name == "cohesive-periodic":
+        return "cohesive", 3  # after the 3rd periodic snapshot of load step 0
+    if name == "cohesive-load-step":
+        # right after the load-step snapshot of load step 0: killed inside load step 1
+        return "cohesive", int(_table(reference("cohesive"))["snapshot"][0]) + 1
+    return "gas", 1  # box at the snapshot has one cell more per axis than the initial box
+
+
+@pytest.mark.parametrize("case", ["cohesive-periodic", "cohesive-load-step", "gas"])
+def test_kill_resume_bitwise(case, scenes, reference, tmp_path, capsys):
+    name, k = _kill_point(case, reference)
+    cfg_path, cfg = scenes[name]
+    out = tmp_path / "killed"
+    res = subprocess.run([sys.executable, str(WORKER), "killafter", str(cfg_path), str(out), str(k)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == -signal.SIGKILL, res.stderr
+    with RunReader(out / "run.h5") as r:
+        assert r.n_snapshots == k
+        last = r.snapshot(-1)
+        n_rows = len(r.load_steps()["index"])
+    ref_t = _table(reference(name))
+    assert n_rows < len(ref_t["index"])  # killed before the end
+    assert last.kind == ("load_step" if case == "cohesive-load-step" else "periodic")
+    # new run over it refused, then resumed from the CLI
+    assert cli.main(["run", str(cfg_path), "--out", str(out), "--quiet", "--no-render"]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert cli.main(["run", str(cfg_path), "--out", str(out), "--resume", "--quiet",
+                     "--no-render"]) == 0
+    got = _table(out)
+    assert set(got) == set(ref_t)
+    for col in ref_t:
+        if col == "wall_s":
+            continue
+        assert got[col].dtype == ref_t[col].dtype
+        assert np.array_equal(got[col], ref_t[col], equal_nan=True), (col, got[col], ref_t[col])
+    with RunReader(out / "run.h5") as a, RunReader(reference(name) / "run.h5") as b:
+        assert a.n_snapshots == b.n_snapshots
+        for j in range(a.n_snapshots):
+            sa, sb = a.snapshot(j), b.snapshot(j)
+            assert (sa.step, sa.kind, sa.load_step) == (sb.step, sb.kind, sb.load_step)
+            for f in ("box", "position", "velocity", "angular_velocity", "contact_pairs",
+                      "contact_normal_force", "history_pairs", "history_displacement"):
+                assert np.array_equal(getattr(sa, f), getattr(sb, f)), (j, f)
+        assert "resumed from snapshot" in (out / "log.txt").read_text()
+
+
+# ---------------------------------------------------------------------------------- errors
+@pytest.fixture()
+def no_compute(monkeypatch):
+    """Any Simulation built (i.e. compute started) fails the test."""
+    from taichi_dem import simulation
+
+    def boom(*a, **k):
+        raise AssertionError("a Simulation was built before the error")
+
+    monkeypatch.setattr(simulation.Simulation, "__init__", boom)
+
+
+def _run_rc(argv, capsys):
+    rc = cli.main(argv)
+    return rc, capsys.readouterr().err
+
+
+def test_output_errors_before_compute(scenes, tmp_path, capsys, no_compute):
+    cfg_path = str(scenes["cohesive"][0])
+    # output directory not writable (a file in its place; chmod does not stop root)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    rc, err = _run_rc(["run", cfg_path, "--out", str(blocker / "out"), "--quiet"], capsys)
+    assert rc == 2 and "not a directory" in err and "cannot write run file" in err
+    if os.geteuid() != 0:
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        try:
+            rc, err = _run_rc(["run", cfg_path, "--out", str(ro), "--quiet"], capsys)
+            assert rc == 2 and "not writable" in err
+        finally:
+            ro.chmod(0o700)
+    # existing run without --resume / --overwrite
+    out = tmp_path / "existing"
+    out.mkdir()
+    (out / "run.h5").write_bytes(b"old run")
+    rc, err = _run_rc(["run", cfg_path, "--out", str(out), "--quiet"], capsys)
+    assert rc == 2 and "already exists" in err and "--resume" in err
+    assert (out / "run.h5").read_bytes() == b"old run"
+    # --resume with no run file
+    rc, err = _run_rc(["run", cfg_path, "--out", str(tmp_path / "none"), "--resume", "--quiet"], capsys)
+    assert rc == 2 and "cannot resume" in err and "does not exist" in err
+    # corrupt run file on resume
+    rc, err = _run_rc(["run", cfg_path, "--out", str(out), "--resume", "--quiet"], capsys)
+    assert rc == 2 and "cannot read run file" in err
+    assert (out / "run.h5").read_bytes() == b"old run"
+    # --resume together with --overwrite
+    rc, err = _run_rc(["run", cfg_path, "--out", str(out), "--resume", "--overwrite"], capsys)
+    assert rc == 2 and "--resume and --overwrite exclude each other" in err
+    assert (out / "run.h5").read_bytes() == b"old run"
+    assert not (out / "log.txt").exists()
+
+
+def test_existing_run_raises_file_exists_error(scenes, tmp_path, no_compute):
+    _, cfg = scenes["cohesive"]
+    (tmp_path / "run.h5").write_bytes(b"old run")
+    with pytest.raises(FileExistsError):
+        Oedometer(cfg, tmp_path, mode="new")
+
+
+# ---------------------------------------------------------------------------------- rendered run
+def test_rendered_run_writes_frames_cells_figures_report(tmp_path, capsys):
+    cfg_path = _write(tmp_path, "render", COHESIVE.replace("max_steps = 200000", "max_steps = 2000")
+                      .replace("snapshot_every = 2000", "snapshot_every = 1000")
+                      .replace("frame_every = 0", "frame_every = 1000\nframe_size = 64")
+                      .replace("render = false", "render = true"))
+    out = tmp_path / "out"
+    assert cli.main(["run", str(cfg_path), "--out", str(out), "--quiet"]) == 0
+    frames = out / "frames"
+    assert (frames / "latest.png").is_file()
+    assert len(list(frames.glob("frame_*.png"))) >= 2
+    assert (frames / "load_step_00.png").is_file() and (frames / "load_step_01.png").is_file()
+    assert (out / "run.cells.h5").is_file()
+    figs = [p for p in (out / "figures").iterdir() if p.suffix in (".png", ".pdf", ".svg")]
+    assert figs
+    html = (out / "report.html").read_text()
+    assert len(html) > 1000 and "<html" in html.lower()
