@@ -63,6 +63,16 @@ class SimulationError(RuntimeError):
         self.state = state
 
 
+def _min_image_np(d, box):
+    return d - box * np.round(d / box)
+
+
+def _tangent(d):
+    """Unit tangents t = (-n_y, n_x) (M, 2) of branch vectors d (M, 2)."""
+    n = d / np.linalg.norm(d, axis=1, keepdims=True)
+    return np.stack([-n[:, 1], n[:, 0]], axis=1)
+
+
 @dataclass
 class Contacts:
     """Touching pairs (gap h < 0) with original disc ids i < j (numpy arrays)."""
@@ -241,11 +251,7 @@ class Simulation:
             raise ValueError(f"history: pairs {pairs.shape} and displacement {disp.shape} must be (H,2)")
         i = np.minimum(pairs[:, 0], pairs[:, 1])
         j = np.maximum(pairs[:, 0], pairs[:, 1])
-        d = position[j] - position[i]
-        d -= box * np.round(d / box)
-        nrm = d / np.linalg.norm(d, axis=1, keepdims=True)
-        t = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
-        xi = np.einsum("ij,ij->i", disp, t)
+        xi = np.einsum("ij,ij->i", disp, _tangent(_min_image_np(position[j] - position[i], box)))
         order = np.lexsort((j, i))
         i, j, xi = i[order], j[order], xi[order]
         if len(i) > self.pb.capacity:
@@ -298,22 +304,19 @@ class Simulation:
         swap = i > j
         xi = np.where(swap, -xi, xi)
         i, j = np.minimum(i, j), np.maximum(i, j)
-        pos = self.position.to_numpy().astype(np.float64)[self._order()]
-        box = self.box.to_numpy().astype(np.float64)
-        d = pos[j] - pos[i]
-        d -= box * np.round(d / box)
-        nrm = d / np.linalg.norm(d, axis=1, keepdims=True)
-        t = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
+        d = self._branch(i, j)
         order = np.lexsort((j, i))
-        return np.stack([i, j], 1)[order], (xi[:, None] * t)[order]
+        return np.stack([i, j], 1)[order], (xi[:, None] * _tangent(d))[order]
+
+    def _branch(self, i, j):
+        """Minimum-image x_j - x_i (M, 2) m for original ids i, j (numpy)."""
+        pos = self.position.to_numpy().astype(np.float64)[self._order()]
+        return _min_image_np(pos[j] - pos[i], self.box.to_numpy().astype(np.float64))
 
     def contacts(self) -> Contacts:
         """Touching pairs (gap < 0) with their forces, original ids, sorted by (i, j)."""
         i, j, fn, ft, _ = self._pair_arrays()
-        pos = self.position.to_numpy().astype(np.float64)[self._order()]
-        box = self.box.to_numpy().astype(np.float64)
-        d = pos[j] - pos[i]
-        d -= box * np.round(d / box)
+        d = self._branch(i, j)
         touching = np.einsum("ij,ij->i", d, d) < (2 * self.model.radius) ** 2
         i, j, fn, ft, d = i[touching], j[touching], fn[touching], ft[touching], d[touching]
         swap = i > j  # reversing the pair flips the branch and t, not the normal force
@@ -493,35 +496,24 @@ class Simulation:
         for i in range(self.n):
             self.old_of_new[i] = i
 
+    @ti.func
+    def _reorder(self, field: ti.template(), tmp: ti.template(), order: ti.template()):
+        for k in range(self.n):
+            tmp[k] = field[order[k]]
+        for k in range(self.n):
+            field[k] = tmp[k]
+
     @ti.kernel
     def _permute(self, order: ti.template()):
         """Reorder discs: new slot k takes old slot order[k] (locality: discs sorted by cell)."""
         for k in range(self.n):
             self.old_of_new[k] = order[k]
-        for k in range(self.n):
-            self._tmp_v[k] = self.position[order[k]]
-        for k in range(self.n):
-            self.position[k] = self._tmp_v[k]
-        for k in range(self.n):
-            self._tmp_v[k] = self.velocity[order[k]]
-        for k in range(self.n):
-            self.velocity[k] = self._tmp_v[k]
-        for k in range(self.n):
-            self._tmp_v[k] = self.force[order[k]]
-        for k in range(self.n):
-            self.force[k] = self._tmp_v[k]
-        for k in range(self.n):
-            self._tmp_s[k] = self.omega[order[k]]
-        for k in range(self.n):
-            self.omega[k] = self._tmp_s[k]
-        for k in range(self.n):
-            self._tmp_s[k] = self.torque[order[k]]
-        for k in range(self.n):
-            self.torque[k] = self._tmp_s[k]
-        for k in range(self.n):
-            self._tmp_i[k] = self.particle_id[order[k]]
-        for k in range(self.n):
-            self.particle_id[k] = self._tmp_i[k]
+        self._reorder(self.position, self._tmp_v, order)
+        self._reorder(self.velocity, self._tmp_v, order)
+        self._reorder(self.force, self._tmp_v, order)
+        self._reorder(self.omega, self._tmp_s, order)
+        self._reorder(self.torque, self._tmp_s, order)
+        self._reorder(self.particle_id, self._tmp_i, order)
 
     @ti.kernel
     def _transfer_history(self, pb: ti.template()):
