@@ -229,9 +229,9 @@ def _check_section(section: str, obj: Any) -> None:
 
 def _check_config(cfg: Config) -> None:
     s, n, ld = cfg.system, cfg.numerics, cfg.loading
-    if not 0 < s.packing_fraction < 0.9069:
-        raise ConfigError(f"[system] packing_fraction = {s.packing_fraction!r}: allowed 0 < phi < "
-                          "0.9069 (hexagonal close packing)")
+    if not 0 < s.packing_fraction <= 0.5:
+        raise ConfigError(f"[system] packing_fraction = {s.packing_fraction!r}: allowed 0 < phi <= "
+                          "0.5 (random placement without overlap jams near 0.547)")
     if not 0.1 <= s.aspect <= 10:
         raise ConfigError(f"[system] aspect = {s.aspect!r}: allowed 0.1 .. 10")
     if n.dt_safety > 1:

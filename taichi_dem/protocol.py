@@ -121,10 +121,10 @@ class Oedometer:
         self.out.mkdir(parents=True, exist_ok=True)
         self.progress = Progress(self.out / "log.txt", self.quiet)
         snap = self.resume_from
-        # A resumed run is built from the same initial state as the uninterrupted one, then
-        # reloaded: Simulation sizes its cell grid (max_cells, the cap of grid_shape) from the box
-        # it is constructed with, and a different grid changes the pair order and so the bits.
-        st = self._initial_state()
+        # the cell grid depends only on the current box (Simulation.max_cells comes from N), so a
+        # resumed run can be built directly from its snapshot and still match bit for bit
+        st = self._initial_state() if snap is None else dict(
+            position=snap.position, box=snap.box, velocity=snap.velocity)
         self.sim = Simulation(self.cfg, st["position"], st["box"], st["velocity"], model=self.model)
         if snap is None:
             self.state = {"load_step": 0, "steps_in_load": 0, "calm": 0, "wall_s": 0.0}

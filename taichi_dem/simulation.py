@@ -83,11 +83,18 @@ class Contacts:
     branch: np.ndarray  # (M, 2) m, minimum-image x_j - x_i
 
 
+# Taichi keys compiled template kernels by the identity of their object arguments; an object
+# freed and replaced by a new one at the same address could pick up kernels compiled for the old
+# fields. Simulations and pair buffers are therefore kept alive for the life of the process.
+_KEEP_ALIVE: list = []
+
+
 @ti.data_oriented
 class PairBuffer:
     """Fixed-capacity per-pair storage; replaced by a larger one when the list overflows."""
 
     def __init__(self, capacity: int, fp):
+        _KEEP_ALIVE.append(self)
         self.capacity = int(capacity)
         c = self.capacity
         self.pair_i = ti.field(ti.i32, c)  # first disc (internal index)
@@ -115,6 +122,7 @@ class Simulation:
                  model: Model | None = None, *, warn=print):
         if backend.current() is None:
             raise RuntimeError("Taichi is not initialised: call taichi_dem.backend.init(...) first")
+        _KEEP_ALIVE.append(self)
         self.cfg = cfg
         self.model = m = model or build_model(cfg, warn=warn)
         position = np.asarray(position, dtype=np.float64)
@@ -174,7 +182,10 @@ class Simulation:
         # grid
         box = np.asarray(box, dtype=np.float64)
         self._check_box(box)
-        self.max_cells = tuple(max(1, int(L // self.model.r_list)) for L in box)
+        # grid cap per axis from N alone (not from the box), so the grid, and with it the pair
+        # order and every floating-point sum, depends only on the current box (bitwise resume)
+        cap = max(8, math.isqrt(4 * n))
+        self.max_cells = (cap, cap)
         ncell = self.max_cells[0] * self.max_cells[1]
         self.cell_of = ti.field(ti.i32, n)
         self.cell_start = ti.field(ti.i32, ncell + 1)
