@@ -1,0 +1,54 @@
+"""``taichi-dem study --quick``: the table, JSON and plots of the speed-versus-error study."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from taichi_dem import study
+
+
+def test_tv_distance():
+    assert study.tv_distance({3: 0.5, 4: 0.5}, {3: 0.5, 4: 0.5}) == 0.0
+    assert study.tv_distance({3: 1.0}, {4: 1.0}) == 1.0
+    assert study.tv_distance({3: 0.6, 4: 0.4}, {3: 0.4, 5: 0.6}) == pytest.approx(0.6)
+
+
+def test_settings_vary_one_knob_at_a_time():
+    specs = study.settings(900, quick=False)
+    names = [s["name"] for s in specs]
+    assert len(names) == len(set(names))
+    for s in specs:
+        if s["role"] == "knob":
+            assert sum(len(v) for v in s["over"].values()) == 1  # one knob away from the defaults
+    assert {s["mu"] for s in specs} == {0.5, 10.0}
+    assert sum(s["role"] == "reference" for s in specs) == 2
+
+
+def test_study_quick(tmp_path):
+    out = tmp_path / "study"
+    proc = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "study", "--quick", "--out",
+                           str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
+    assert "study wall time" in proc.stdout and "defaults justified" in proc.stdout
+    with open(out / "study.csv") as f:
+        rows = list(csv.DictReader(f))
+    cols = set(rows[0])
+    need = {"name", "knob", "value", "mu", "wall_s", "total_steps", "particle_steps_per_s",
+            "err_e", "err_z", "err_c", "err_p", "tv_Pc", "noise_e", "noise_z", "rel_e", "rel_z",
+            "micro_restitution_err", "micro_delta0_err", "micro_energy_drift_per_s"}
+    assert need <= cols
+    knobs = {r["knob"] for r in rows}
+    assert set(study.KNOBS) <= knobs and {"reference", "default", "seed"} <= knobs
+    assert all(r["ok"] == "1" for r in rows)
+    ref = next(r for r in rows if r["role"] == "reference")
+    assert float(ref["err_e"]) == 0.0
+    assert all(float(r["total_steps"]) > 0 and float(r["particle_steps_per_s"]) > 0 for r in rows)
+    assert float(next(r for r in rows if r["role"] == "default")["micro_restitution_err"]) >= 0
+    data = json.loads((out / "study.json").read_text())
+    assert len(data["rows"]) == len(rows) and data["meta"]["quick"] is True
+    assert data["micro"] and all("restitution_err" in m for m in data["micro"])
+    for png in ("pareto_mu0.5.png", "micro.png"):
+        assert (out / png).stat().st_size > 10_000
