@@ -461,7 +461,9 @@ def run_study(out_dir, n: int = 900, quick: bool = False, workers: int = 2, log=
     t0 = time.perf_counter()
     runs, micro = [], []
     ctx = mp.get_context("spawn")
-    with ctx.Pool(workers) as pool:
+    # one fresh process per run: Taichi keys compiled template kernels by object identity, so
+    # Simulations of different settings in one process could share stale kernels
+    with ctx.Pool(workers, maxtasksperchild=1) as pool:
         for kind, res in pool.imap_unordered(_worker, tasks):
             if kind == "run":
                 runs.append(res)
