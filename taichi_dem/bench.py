@@ -33,7 +33,7 @@ def dense_scene(n: int, radius: float, packing_fraction: float = 0.8, seed: int 
     return np.mod(pos, box), box
 
 
-def bench_engine(n: int = 9000, threads=(1, 2), steps: int = 2000, relax: int = 5000,
+def bench_engine(n: int = 9000, threads=(1, 2), steps: int = 2000, relax: int = 20000,
                  repeat: int = 3, arch: str = "cpu") -> list[dict]:
     """One measurement dict per thread count (see module docstring)."""
     from . import backend
