@@ -425,14 +425,19 @@ def fig12_ba_p(runs, out_dir, pdf=True):
     plt = _mpl()
     runs = _need_cells(runs)
     fig, ax = plt.subplots(figsize=(5, 4))
+    # all cells, and cells of order c >= 5 only: triangles (most cells in a cohesive packing)
+    # are nearly equilateral whatever the load, so they dominate and mask the trend of the rest
     for k, r in enumerate(runs):
-        ps, ms = [], []
+        ps, ms, m5 = [], [], []
         for j, d in enumerate(r.cells):
             s = _step_index(d, j)
             ca = cell_arrays(d, r.radius)
             ps.append(_pressure(r, s))
             ms.append(np.nanmean(ca["ba"]) if ca["ba"].size else np.nan)
-        ax.semilogx(ps, ms, "o-", color=f"C{k}", label=r.label)
+            big = ca["order"] >= 5
+            m5.append(np.nanmean(ca["ba"][big]) if big.any() else np.nan)
+        ax.semilogx(ps, ms, "o-", color=f"C{k}", label=f"{r.label}, all cells")
+        ax.semilogx(ps, m5, "s--", color=f"C{k}", label=f"{r.label}, c ≥ 5")
     ax.set_xlabel("pressure p (N/m)")
     ax.set_ylabel("mean cell aspect ratio ⟨b/a⟩")
     ax.set_title("Fig. 12: ⟨b/a⟩ versus p")
