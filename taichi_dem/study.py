@@ -66,6 +66,7 @@ COLUMNS = ["name", "knob", "value", "is_default", "role", "mu", "seed", "n", "ok
            "wall_s", "run_wall_s", "total_steps", "particle_steps_per_s", "dt_s", "load_steps",
            "equilibrated", "err_e", "err_z", "err_c", "err_p", "tv_Pc", "noise_e", "noise_z",
            "noise_c", "noise_p", "noise_tv", "rel_e", "rel_z", "rel_c", "rel_p", "rel_tv",
+           "err_e_late", "err_z_late", "noise_e_late", "noise_z_late", "rel_e_late", "rel_z_late",
            "micro_restitution_err", "micro_restitution_err_phase_mean", "micro_delta0_err", "micro_energy_drift_per_s"]
 
 
@@ -273,12 +274,15 @@ def compare(run: dict, ref: dict) -> dict:
     """Max over load steps of the errors of ``run`` against ``ref`` (nan if either failed)."""
     nan = float("nan")
     if not run.get("ok") or not ref.get("ok"):
-        return dict(e=nan, z=nan, c=nan, p=nan, tv=nan)
+        return dict(e=nan, z=nan, c=nan, p=nan, tv=nan, e_late=nan, z_late=nan)
     k = min(len(run["e"]), len(ref["e"]))
     a = {q: np.asarray(run[q][:k]) for q in ("e", "z", "c", "p")}
     b = {q: np.asarray(ref[q][:k]) for q in ("e", "z", "c", "p")}
     pe = np.asarray(ref["p_ext"][:k])
+    late = slice(k // 2, k)  # the denser half of the program (mechanically stable packings)
     return dict(e=float(np.max(np.abs(a["e"] - b["e"]))), z=float(np.max(np.abs(a["z"] - b["z"]))),
+                e_late=float(np.max(np.abs(a["e"][late] - b["e"][late]))),
+                z_late=float(np.max(np.abs(a["z"][late] - b["z"][late]))),
                 c=float(np.nanmax(np.abs(a["c"] - b["c"]))),
                 p=float(np.max(np.abs(a["p"] - b["p"]) / pe)),
                 tv=float(max(tv_distance(x, y) for x, y in zip(run["Pc"][:k], ref["Pc"][:k]))))
@@ -301,10 +305,12 @@ def _fill_errors(runs: list[dict]) -> None:
         dflt = next((r for r in group if r["role"] == "default"), {})
         noises = [compare(r, dflt) for r in group if r["role"] == "noise"]
         noise = {q: float(np.nanmax([d[q] for d in noises])) if noises else float("nan")
-                 for q in ("e", "z", "c", "p", "tv")}
+                 for q in ("e", "z", "c", "p", "tv", "e_late", "z_late")}
         for r in group:
-            err = compare(r, ref) if r["role"] != "reference" else dict(e=0.0, z=0.0, c=0.0, p=0.0, tv=0.0)
-            for q, col in (("e", "e"), ("z", "z"), ("c", "c"), ("p", "p"), ("tv", "tv")):
+            err = compare(r, ref) if r["role"] != "reference" else dict(
+                e=0.0, z=0.0, c=0.0, p=0.0, tv=0.0, e_late=0.0, z_late=0.0)
+            for q, col in (("e", "e"), ("z", "z"), ("c", "c"), ("p", "p"), ("tv", "tv"),
+                           ("e_late", "e_late"), ("z_late", "z_late")):
                 r[f"err_{col}" if col != "tv" else "tv_Pc"] = err[q]
                 r[f"noise_{col}"] = noise[q]
                 r[f"rel_{col}"] = err[q] / noise[q] if noise[q] > 0 else float("nan")
@@ -407,7 +413,8 @@ def _fmt(v, spec=".3g"):
 def summary(runs: list[dict], micro: list[dict]) -> str:
     lines = []
     head = (f"{'mu':>4} {'setting':<28} {'wall s':>7} {'steps':>9} {'Mps/s':>6} {'err e':>8} "
-            f"{'err z':>7} {'err c':>7} {'err p':>7} {'TV P(c)':>7} {'e/noise':>7} {'z/noise':>7}")
+            f"{'err z':>7} {'err c':>7} {'err p':>7} {'TV P(c)':>7} {'e/noise':>7} {'z/noise':>7} "
+            f"{'e late':>7} {'z late':>7}")
     lines.append(head)
     for r in runs:
         if not r.get("ok"):
@@ -417,7 +424,8 @@ def summary(runs: list[dict], micro: list[dict]) -> str:
             f"{r['mu']:>4g} {r['name'].split('/', 1)[1]:<28} {r['wall_s']:7.1f} {r['total_steps']:9d} "
             f"{r['particle_steps_per_s'] / 1e6:6.2f} {_fmt(r['err_e']):>8} {_fmt(r['err_z']):>7} "
             f"{_fmt(r['err_c']):>7} {_fmt(r['err_p']):>7} {_fmt(r['tv_Pc']):>7} "
-            f"{_fmt(r['rel_e'], '.2f'):>7} {_fmt(r['rel_z'], '.2f'):>7}")
+            f"{_fmt(r['rel_e'], '.2f'):>7} {_fmt(r['rel_z'], '.2f'):>7} "
+            f"{_fmt(r.get('err_e_late', float('nan'))):>7} {_fmt(r.get('err_z_late', float('nan'))):>7}")
     lines.append("")
     lines.append("defaults justified (error of the default relative to the seed noise floor; speed "
                  "relative to the tighter neighbour value):")
