@@ -172,16 +172,27 @@ def fit_tail(x, xmin: float | None = None, min_tail: int = 20, min_tail_fraction
             "ks_exponential": ex["ks"], **vt}
 
 
-def cell_statistics(result, min_tail: int = 20) -> dict:
+# The volume fits are made on cells with v_c / v_g >= TAIL_XMIN. In a cohesive packing most
+# cells are triangles (v_c / v_g = 0.55) and squares (1.27); a free Clauset-Shalizi-Newman x_min
+# that must keep half the data lands on that spike, and both models then describe the spike,
+# not the tail the paper's claim is about (Fig. 8). Measured on the N = 9000 runs: with x_min = 2
+# the test prefers the power law (alpha ~ 1.6) at the first steps and the exponential at the last.
+TAIL_XMIN = 2.0
+
+
+def cell_statistics(result, min_tail: int = 20, xmin: float | None = TAIL_XMIN) -> dict:
     """Per-snapshot statistics of a :class:`taichi_dem.cells.CellResult` (needs its radius).
 
     Cells enclosing a floating cluster are excluded from the fits (their area includes the
-    cluster). Returns plain floats: aspect_ratio_mean, v_over_vg_mean, and the volume fit
-    (``fit_tail`` keys prefixed by ``fit_``).
+    cluster). Returns plain floats: aspect_ratio_mean, aspect_ratio_mean_c5 (cells with c >= 5),
+    v_over_vg_mean, the volume fit on v_c / v_g >= ``xmin`` (``fit_tail`` keys prefixed by
+    ``fit_``; ``xmin=None`` chooses x_min by minimum KS distance).
     """
     keep = ~result.encloses_floating
     v = result.area_over_vg[keep]
+    big = keep & (result.order >= 5)
     out = {"aspect_ratio_mean": mean_aspect_ratio(result.aspect_ratio[keep]),
+           "aspect_ratio_mean_c5": mean_aspect_ratio(result.aspect_ratio[big]) if big.any() else math.nan,
            "v_over_vg_mean": float(v.mean()) if v.size else math.nan}
-    out.update({f"fit_{k}": val for k, val in fit_tail(v, min_tail=min_tail).items()})
+    out.update({f"fit_{k}": val for k, val in fit_tail(v, xmin=xmin, min_tail=min_tail).items()})
     return out

@@ -60,3 +60,4 @@ def test_distributions_normalised():
     st = S.cell_statistics(res)
     assert all(isinstance(v, (float, str)) for v in st.values())
     assert np.isfinite(st["fit_alpha"]) and st["fit_preferred"] in ("power_law", "exponential", "undecided")
+    assert st["fit_xmin"] == S.TAIL_XMIN  # the tail beyond triangles and squares (see stats.py)
