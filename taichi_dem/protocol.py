@@ -120,6 +120,9 @@ class Oedometer:
         backend.init_from_config(self.cfg)
         self.out.mkdir(parents=True, exist_ok=True)
         self.progress = Progress(self.out / "log.txt", self.quiet)
+        if self.resume_from is None:
+            from .model import estimate_run
+            self.progress.event(estimate_run(self.cfg, particle_steps_per_s=1.4e7)["message"])
         snap = self.resume_from
         # the cell grid depends only on the current box (Simulation.max_cells comes from N), so a
         # resumed run can be built directly from its snapshot and still match bit for bit

@@ -724,8 +724,9 @@ class Simulation:
             if self.servo_on[None] == 1:
                 pe = self.p_ext[None]
                 rm = self.rate_max[None]
-                self.rate[None] = ti.Vector([servo_rate(s[0], pe, self.cfg.controller.gain, rm),
-                                             servo_rate(s[1], pe, self.cfg.controller.gain, rm)])
+                self.rate[None] = ti.cast(ti.Vector([
+                    servo_rate(s[0], pe, self.cfg.controller.gain, rm),
+                    servo_rate(s[1], pe, self.cfg.controller.gain, rm)]), self.fp)
                 p = 0.5 * (s[0] + s[1])
                 r = self.rate[None]
                 ok = (ti.abs(p - pe) <= self.cfg.loading.pressure_tol * pe
