@@ -288,7 +288,7 @@ class Oedometer:
         """Positions and contacts for a frame without writing a snapshot."""
         from types import SimpleNamespace
 
-        st, c = self.sim.state(), self.sim.contacts()
+        st, c = self.sim.state(history=False), self.sim.contacts()
         return SimpleNamespace(step=st["step"], position=st["position"], box=st["box"],
                                contact_pairs=c.pairs, contact_normal_force=c.normal_force,
                                contact_branch=c.branch)

@@ -285,8 +285,9 @@ class Simulation:
         inv[pid] = np.arange(self.n, dtype=pid.dtype)
         return inv
 
-    def state(self) -> dict:
-        """Current state as numpy arrays in original id order (copies)."""
+    def state(self, history: bool = True) -> dict:
+        """Current state as numpy arrays in original id order (copies); ``history=False`` skips
+        the tangential history (cheaper, e.g. for a frame)."""
         inv = self._order()
         return {
             "position": self.position.to_numpy().astype(np.float64)[inv],
@@ -296,7 +297,7 @@ class Simulation:
             "rate": self.rate.to_numpy().astype(np.float64),
             "step": int(self.step[None]),
             "time": float(self.time[None]),
-            "history": self.history(),
+            "history": self.history() if history else None,
         }
 
     def _pair_arrays(self):
