@@ -94,9 +94,9 @@ def bench_command(args) -> int:
         rows += bench_engine(args.n, threads, args.steps, arch=args.arch)
     if what in ("cells", "all"):
         from .bench_cells import bench_cells
-        rows += [dict(what="cells", **r) for r in bench_cells(json=False)]
+        rows += [{"what": "cells", **r} for r in bench_cells(json=False)]
     if what in ("render", "all"):
         from .render import bench_render
-        rows += [dict(what="render", **r) for r in bench_render(json=False)]
+        rows += [{"what": "render", **r} for r in bench_render(json=False)]
     _print(rows, args.json)
     return 0
