@@ -8,6 +8,7 @@ time-varying state (positions, velocities, box, contact history) lives in the Si
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 
 from .config import Config, ConfigError
@@ -108,7 +109,11 @@ def dlvo_constants(cfg: Config) -> tuple[float, float, float]:
     return vdw, edl, kappa
 
 
-def build_model(cfg: Config, *, warn=print) -> Model:
+def warn_stderr(message: str) -> None:
+    print(message, file=sys.stderr)
+
+
+def build_model(cfg: Config, *, warn=warn_stderr) -> Model:
     """Derive the Model; a user dt above the stability limit is refused (ConfigError)."""
     p, n = cfg.physics, cfg.numerics
     R = p.radius
@@ -126,6 +131,10 @@ def build_model(cfg: Config, *, warn=print) -> Model:
         dt = n.dt
     else:
         dt = n.dt_safety * limit
+    if dt > 0.2 * limit:  # stable for two discs, but measured inaccurate / unstable in packings
+        warn(f"warning: dt = {dt:.4g} s is {dt / limit:.2f} of the two-body stability limit "
+             f"{limit:.4g} s: the restitution error is several % (3.9 % measured at 0.2) and dense "
+             "packings blow up near 0.4 (taichi-dem study); the default is 0.1")
     h_cut = p.dlvo_cutoff if p.dlvo else 0.0
     if p.dlvo and h_cut <= 0:
         raise ConfigError("[physics] dlvo_cutoff = 0 with dlvo = true: need a cutoff gap > 0 m")

@@ -39,7 +39,7 @@ from .config import Config
 from .controller import servo_rate
 from .forces import (dlvo_force, dlvo_force_tabulated, dlvo_table_np, normal_contact_force,
                      tangential_force)
-from .model import Model, build_model
+from .model import Model, build_model, warn_stderr
 
 STOP_REBUILD = 1
 STOP_ERROR = 2
@@ -119,7 +119,7 @@ class Simulation:
     """
 
     def __init__(self, cfg: Config, position, box, velocity=None, angular_velocity=None,
-                 model: Model | None = None, *, warn=print):
+                 model: Model | None = None, *, warn=warn_stderr):
         if backend.current() is None:
             raise RuntimeError("Taichi is not initialised: call taichi_dem.backend.init(...) first")
         _KEEP_ALIVE.append(self)
