@@ -29,7 +29,7 @@ def grid_shape(box, r_list: float, max_cells: tuple[int, int]) -> tuple[int, int
 @ti.func
 def min_image(d, box):
     """Minimum-image version of a separation vector d (m) in a box (Lx, Ly) (m)."""
-    return d - box * ti.round(d / box)
+    return d - box * ti.floor(d / box + 0.5)
 
 
 @ti.kernel

@@ -599,7 +599,7 @@ class Simulation:
         j = pb.pair_j[k]
         L = self.box[None]
         d = self.position[j] - self.position[i]
-        d -= L * ti.round(d * (1.0 / L))  # minimum image
+        d -= L * ti.floor(d * (1.0 / L) + 0.5)  # minimum image (floor: no libm call)
         r = ti.sqrt(d.dot(d))
         nrm = d * (1.0 / r)
         h = r - 2.0 * self.model.radius
