@@ -60,6 +60,10 @@ NOISE_SEEDS = (2, 3)
 # knobs whose effect does not depend on friction (speed-only skin, force-table and round-off
 # accuracy): run at mu = 0.5 only, to fit the study in 30 minutes on 2 cores
 MU_INDEPENDENT = {"skin", "dlvo_table", "precision"}
+# also at mu = 0.5 only, to keep the full study under 30 minutes: mass scaling and servo gain
+# (measured once at mu = 10 too, on a shared machine: mass 10/100 x1.13/x2.1 wall, gain 1/4
+# x1.5/x1.3 wall, errors within 0.5-2.4x noise; see README)
+MU05_ONLY = MU_INDEPENDENT | {"mass_scaling", "gain"}
 MICRO_DT = [0.05, 0.1, 0.2, 0.4]
 
 COLUMNS = ["name", "knob", "value", "is_default", "role", "mu", "seed", "n", "ok", "error",
@@ -118,7 +122,7 @@ def settings(n: int, quick: bool) -> list[dict]:
             out.append(dict(name=f"{tag}/default_seed{s}", knob="seed", value=s, role="noise",
                             mu=mu, seed=s, over={}, n=n, quick=quick))
         for knob, (_, _, full, few) in KNOBS.items():
-            if mu != mus[0] and knob in MU_INDEPENDENT:
+            if mu != mus[0] and knob in MU05_ONLY:
                 continue
             d = _default_value(knob)
             for v in (few if quick else full):
