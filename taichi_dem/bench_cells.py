@@ -51,11 +51,16 @@ def networkx_faces(position: np.ndarray, box: np.ndarray, pairs: np.ndarray) -> 
         else:
             g.add_half_edge(u, v, ccw=prev)
             prev = v
+    return _count_faces(g)
+
+
+def _count_faces(embedding) -> int:
+    """Number of faces of a networkx PlanarEmbedding, each traced once with traverse_face."""
     seen: set = set()
     n_faces = 0
-    for u, v in g.edges():
+    for u, v in embedding.edges():
         if (u, v) not in seen:
-            g.traverse_face(u, v, mark_half_edges=seen)
+            embedding.traverse_face(u, v, mark_half_edges=seen)
             n_faces += 1
     return n_faces
 
@@ -71,12 +76,7 @@ def planarity_patch(position: np.ndarray, box: np.ndarray, pairs: np.ndarray) ->
     g = nx.Graph(inner.tolist())
     t0 = time.perf_counter()
     ok, emb = nx.check_planarity(g)
-    seen: set = set()
-    n_faces = 0
-    for u, v in emb.edges():
-        if (u, v) not in seen:
-            emb.traverse_face(u, v, mark_half_edges=seen)
-            n_faces += 1
+    n_faces = _count_faces(emb)
     return time.perf_counter() - t0, n_faces
 
 

@@ -213,17 +213,17 @@ class Oedometer:
 
     def _status(self, k: int, p_ext: float, rate_steps: float) -> str:
         sim = self.sim
-        p = sim.pressure()
-        ke = sim.kinetic_energy() / (sim.n * self.model.energy_scale)
+        p = float(np.trace(sim.stress_tensor())) / 2  # one measurement for p and KE
+        ke = float(sim.kinetic[None]) / (sim.n * self.model.energy_scale)
         done = [r["steps"] for r in self.rows]
         left = len(self.program) - k
         eta = (np.mean(done) * left - self.state["steps_in_load"]) / rate_steps if done and rate_steps > 0 else float("nan")
-        return (f"[load {k + 1}/{len(self.program)}] p_ext {p_ext:.3g} N/m  p/p_ext {p / p_ext:6.3f}"
-                f"  e {sim.void_ratio():.3f}  z {2 * len(sim.contacts().pairs) / sim.n:.2f}  "
-                f"KE/E {ke:.2e}  {rate_steps:,.0f} steps/s  ETA {eta / 60:.1f} min"
-                if math.isfinite(eta) else
-                f"[load {k + 1}/{len(self.program)}] p_ext {p_ext:.3g} N/m  p/p_ext {p / p_ext:6.3f}"
-                f"  e {sim.void_ratio():.3f}  KE/E {ke:.2e}  {rate_steps:,.0f} steps/s")
+        head = (f"[load {k + 1}/{len(self.program)}] p_ext {p_ext:.3g} N/m  p/p_ext {p / p_ext:6.3f}"
+                f"  e {sim.void_ratio():.3f}  ")
+        if not math.isfinite(eta):
+            return head + f"KE/E {ke:.2e}  {rate_steps:,.0f} steps/s"
+        return (head + f"z {2 * len(sim.contacts().pairs) / sim.n:.2f}  KE/E {ke:.2e}  "
+                f"{rate_steps:,.0f} steps/s  ETA {eta / 60:.1f} min")
 
     def run(self) -> list[dict]:
         """Run (or finish) the whole program; returns the load-step rows."""
