@@ -35,6 +35,19 @@ def init_from_config(cfg) -> None:
     init(cfg.backend.arch, cfg.backend.threads, cfg.numerics.precision)
 
 
+# Below this many discs the serial multi-step kernel beats the per-step parallel kernel on the
+# CPU whatever the thread count: each parallel loop costs ~50-150 us of thread-pool dispatch here
+# (README "Benchmark"; `taichi-dem bench --kernel parallel`).
+PARALLEL_MIN_N = 50_000
+
+
+def serial_kernel(backend_cfg, n: int) -> bool:
+    """Whether a Simulation of n discs runs the serial multi-step kernel (config [backend])."""
+    if backend_cfg.kernel != "auto":
+        return backend_cfg.kernel == "serial"
+    return backend_cfg.arch == "cpu" and (backend_cfg.threads == 1 or n < PARALLEL_MIN_N)
+
+
 def current() -> tuple | None:
     """(arch, threads, precision, debug) of the live Taichi runtime, or None."""
     return _current

@@ -110,7 +110,11 @@ class Backend:
     """Where kernels run. Selected here or on the command line, never at import."""
 
     arch: str = "cpu"  # "cpu", "cuda", "vulkan", "gpu"
-    threads: int = 1  # CPU threads (1 = serial multi-step kernels, the fastest here)
+    threads: int = 1  # CPU threads
+    # step kernel: "serial" runs many steps inside one kernel call with serial loops (no launch
+    # or thread-pool cost per step), "parallel" launches one kernel per step with parallel loops,
+    # "auto" picks serial on the CPU below backend.PARALLEL_MIN_N discs (measured crossover)
+    kernel: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -173,6 +177,7 @@ _CHOICES = {
     ("physics", "mass_model"): ("disc", "sphere"),
     ("numerics", "precision"): ("f64", "f32"),
     ("backend", "arch"): ("cpu", "cuda", "vulkan", "gpu"),
+    ("backend", "kernel"): ("auto", "serial", "parallel"),
 }
 _MIN_INT = {
     ("system", "n"): 2, ("numerics", "pair_capacity"): 1, ("numerics", "sort_every"): 1,

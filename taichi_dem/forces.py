@@ -5,8 +5,9 @@ Sign conventions (pair i-j, n = unit vector from i to j, t = (-n_y, n_x)):
 - the tangential force f_t is the scalar force on disc i along t (disc j gets -f_t t);
 - h = r - 2R is the surface gap (m), overlap delta = -h.
 
-The Taichi functions take plain scalars so the same law serves the kernels and the tests; the
-numpy twins accept arrays.
+The Taichi functions are elementwise, so they take scalars or ti.Vectors of lanes (the engine
+evaluates blocks of pairs at once, which LLVM turns into SIMD code); the numpy twins accept
+arrays.
 """
 
 
@@ -71,12 +72,17 @@ def dlvo_table_np(n, vdw, edl, kappa, a_c, h_on, h_cut):
 
 
 @ti.func
-def dlvo_force_tabulated(h, table: ti.template(), n: ti.template(), inv_dh):
-    """Linear interpolation in ``table`` (n + 1 samples, spacing 1 / inv_dh m) at gap h (m)."""
-    x = ti.min(ti.max(h * inv_dh, 0.0), n * 1.0)
+def _lerp_table(table: ti.template(), n: ti.template(), x):
     k = ti.min(ti.cast(x, ti.i32), n - 1)
-    w = x - k
-    return table[k] + w * (table[k + 1] - table[k])
+    return table[k] + (x - k) * (table[k + 1] - table[k])
+
+
+@ti.func
+def dlvo_force_tabulated(h, table: ti.template(), n: ti.template(), inv_dh):
+    """Linear interpolation in ``table`` (n + 1 samples, spacing 1 / inv_dh m) at the gaps h (m):
+    a ti.Vector of lanes (the pair loop works on blocks of pairs); one table lookup per lane."""
+    x = ti.min(ti.max(h * inv_dh, 0.0), n * 1.0)
+    return ti.Vector([_lerp_table(table, n, x[c]) for c in ti.static(range(x.n))])
 
 
 def dlvo_force_tabulated_np(h, table, h_cut):

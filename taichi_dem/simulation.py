@@ -41,6 +41,8 @@ from .forces import (dlvo_force, dlvo_force_tabulated, dlvo_table_np, normal_con
                      tangential_force)
 from .model import Model, build_model, warn_stderr
 
+LANES = 8  # pairs per SIMD block in the pair loop (8: 192 us, 4: 217 us, 1: 366 us here)
+
 STOP_REBUILD = 1
 STOP_ERROR = 2
 STOP_CALM = 4
@@ -101,9 +103,7 @@ class PairBuffer:
         self.pair_j = ti.field(ti.i32, c)  # second disc, j > i
         self.xi = ti.field(fp, c)  # tangential spring stretch along t, m
         self.force = ti.Vector.field(2, fp, c)  # force on i, N
-        self.torque = ti.field(fp, c)  # R f_t: torque on both discs, N m
-        self.fn = ti.field(fp, c)  # total normal force, N (positive repulsive)
-        self.ft = ti.field(fp, c)  # tangential force on i along t, N
+        self.torque = ti.field(fp, c)  # R f_t: torque on both discs, N m (parallel kernel only)
         self.jlist = ti.field(ti.i32, c)  # pair ids grouped by their second disc
         self.old_j = ti.field(ti.i32, c)  # the previous list (for history transfer)
         self.old_xi = ti.field(fp, c)
@@ -130,6 +130,7 @@ class Simulation:
         if position.shape != (n, 2) or n < 2:
             raise ValueError(f"position has shape {position.shape}: need (N, 2) with N >= 2")
         self.threads = cfg.backend.threads
+        self.serial = backend.serial_kernel(cfg.backend, n)  # the step loop runs inside one kernel
         self.fp = ti.f64 if cfg.numerics.precision == "f64" else ti.f32
         fp = self.fp
         self.dt = self.model.dt
@@ -191,6 +192,8 @@ class Simulation:
         self.cell_start = ti.field(ti.i32, ncell + 1)
         self.cell_cursor = ti.field(ti.i32, ncell + 1)
         self.cell_items = ti.field(ti.i32, n)
+        self.slots = 12  # scratch slots per disc for the list build (grows on overflow)
+        self.slot_j = ti.field(ti.i32, n * self.slots)
         md = self.model
         ntab = max(md.dlvo_table, 1)
         self.dlvo_table = ti.field(fp, ntab + 1)  # N, DLVO force at h = k h_cut / n
@@ -301,22 +304,24 @@ class Simulation:
         }
 
     def _pair_arrays(self):
+        """Listed pairs: (i, j) original ids, branch x_j - x_i (M, 2) m, force on i (M, 2) N,
+        tangential stretch (M,) m."""
         k = int(self.npairs[None])
         pid = self.particle_id.to_numpy().astype(np.int64)
         pb = self.pb
-        return (pid[pb.pair_i.to_numpy()[:k]], pid[pb.pair_j.to_numpy()[:k]],
-                pb.fn.to_numpy()[:k].astype(np.float64), pb.ft.to_numpy()[:k].astype(np.float64),
+        i, j = pid[pb.pair_i.to_numpy()[:k]], pid[pb.pair_j.to_numpy()[:k]]
+        return (i, j, self._branch(i, j), pb.force.to_numpy()[:k].astype(np.float64),
                 pb.xi.to_numpy()[:k].astype(np.float64))
 
     def history(self) -> tuple[np.ndarray, np.ndarray]:
         """Tangential history: (pairs (H,2) original ids i<j, stretch vectors (H,2) m)."""
-        i, j, _, _, xi = self._pair_arrays()
+        i, j, d, _, xi = self._pair_arrays()
         keep = xi != 0
-        i, j, xi = i[keep], j[keep], xi[keep]
-        swap = i > j
+        i, j, xi, d = i[keep], j[keep], xi[keep], d[keep]
+        swap = i > j  # reversing the pair flips the branch and t: xi t is unchanged
         xi = np.where(swap, -xi, xi)
+        d = np.where(swap[:, None], -d, d)
         i, j = np.minimum(i, j), np.maximum(i, j)
-        d = self._branch(i, j)
         order = np.lexsort((j, i))
         return np.stack([i, j], 1)[order], (xi[:, None] * _tangent(d))[order]
 
@@ -327,10 +332,13 @@ class Simulation:
 
     def contacts(self) -> Contacts:
         """Touching pairs (gap < 0) with their forces, original ids, sorted by (i, j)."""
-        i, j, fn, ft, _ = self._pair_arrays()
-        d = self._branch(i, j)
-        touching = np.einsum("ij,ij->i", d, d) < (2 * self.model.radius) ** 2
-        i, j, fn, ft, d = i[touching], j[touching], fn[touching], ft[touching], d[touching]
+        i, j, d, f, _ = self._pair_arrays()
+        r2 = np.einsum("ij,ij->i", d, d)
+        touching = r2 < (2 * self.model.radius) ** 2
+        i, j, f, d, r2 = i[touching], j[touching], f[touching], d[touching], r2[touching]
+        n = d / np.sqrt(r2)[:, None]
+        fn = -np.einsum("ij,ij->i", f, n)  # the force on i is -fn n + ft t
+        ft = f[:, 1] * n[:, 0] - f[:, 0] * n[:, 1]
         swap = i > j  # reversing the pair flips the branch and t, not the normal force
         d = np.where(swap[:, None], -d, d)
         ft = np.where(swap, -ft, ft)
@@ -400,7 +408,7 @@ class Simulation:
                 self._rebuild(sort=(self.rebuilds % self.sort_every == 0))
             self._save_good()
             want = min(self.chunk, steps - done)
-            if self.threads == 1:
+            if self.serial:
                 k = self._advance_serial(self.pb, want, int(stop_when_calm))
             else:
                 k = 0
@@ -432,6 +440,7 @@ class Simulation:
     @ti.kernel
     def _save_good(self):
         """Keep the particle state at the start of a chunk (on the device, cheap) for errors."""
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self._good_x[i] = self.position[i]
             self._good_v[i] = self.velocity[i]
@@ -466,18 +475,22 @@ class Simulation:
         ncx, ncy = grid.grid_shape(box, self.model.r_list, self.max_cells)
         if sort:
             grid.bin_discs(self.position, self.box, self.n, ncx, ncy, self.cell_of,
-                           self.cell_start, self.cell_cursor, self.cell_items)
+                           self.cell_start, self.cell_cursor, self.cell_items, self.serial)
             self._permute(self.cell_items)
         elif not keep_old:
             self._identity_map()
         grid.bin_discs(self.position, self.box, self.n, ncx, ncy, self.cell_of, self.cell_start,
-                       self.cell_cursor, self.cell_items)
+                       self.cell_cursor, self.cell_items, self.serial)
         while True:
-            total = grid.build_half_list(self.position, self.box, self.n, ncx, ncy, self.model.r_list,
-                                         self.cell_of, self.cell_start, self.cell_items,
-                                         self.pair_start, self.pb.pair_i, self.pb.pair_j,
-                                         self.pb.capacity)
-            if total <= self.pb.capacity:
+            total, most = grid.build_half_list(
+                self.position, self.box, self.n, ncx, ncy, self.model.r_list, self.cell_of,
+                self.cell_start, self.cell_items, self.slot_j, self.slots, self.pair_start,
+                self.pb.pair_i, self.pb.pair_j, self.pb.capacity - LANES, self.serial)
+            if most > self.slots:  # scratch slots per disc full: grow them (never truncate)
+                self.slots = int(most * 1.5) + 1
+                self.slot_j = ti.field(ti.i32, self.n * self.slots)
+                continue
+            if total <= self.pb.capacity - LANES:  # room for the block padding
                 break
             bigger = PairBuffer(int(total * 1.5) + 64, self.fp)
             self._copy_old_between(self.pb, bigger)
@@ -491,33 +504,40 @@ class Simulation:
 
     @ti.kernel
     def _copy_to_old(self, pb: ti.template()):
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n + 1):
             self.old_start[i] = self.pair_start[i]
+        ti.loop_config(serialize=self.serial)
         for k in range(self.npairs[None]):
             pb.old_j[k] = pb.pair_j[k]
             pb.old_xi[k] = pb.xi[k]
 
     @ti.kernel
     def _copy_old_between(self, a: ti.template(), b: ti.template()):
+        ti.loop_config(serialize=self.serial)
         for k in range(self.old_start[self.n]):
             b.old_j[k] = a.old_j[k]
             b.old_xi[k] = a.old_xi[k]
 
     @ti.kernel
     def _identity_map(self):
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self.old_of_new[i] = i
 
     @ti.func
     def _reorder(self, field: ti.template(), tmp: ti.template(), order: ti.template()):
+        ti.loop_config(serialize=self.serial)
         for k in range(self.n):
             tmp[k] = field[order[k]]
+        ti.loop_config(serialize=self.serial)
         for k in range(self.n):
             field[k] = tmp[k]
 
     @ti.kernel
     def _permute(self, order: ti.template()):
         """Reorder discs: new slot k takes old slot order[k] (locality: discs sorted by cell)."""
+        ti.loop_config(serialize=self.serial)
         for k in range(self.n):
             self.old_of_new[k] = order[k]
         self._reorder(self.position, self._tmp_v, order)
@@ -530,6 +550,7 @@ class Simulation:
     @ti.kernel
     def _transfer_history(self, pb: ti.template()):
         """New pair (a, b) takes the stretch of the same discs in the previous list, if any."""
+        ti.loop_config(serialize=self.serial)
         for k in range(self.npairs[None]):
             oa = self.old_of_new[pb.pair_i[k]]
             ob = self.old_of_new[pb.pair_j[k]]
@@ -541,6 +562,13 @@ class Simulation:
                 if pb.old_j[s] == hi:
                     xi = sign * pb.old_xi[s]
             pb.xi[k] = xi
+        # pad the list to whole SIMD blocks with a dummy pair (0, 1): computed, never read
+        npairs = self.npairs[None]
+        ti.loop_config(serialize=self.serial)
+        for k in range(npairs, (npairs + LANES - 1) // LANES * LANES):
+            pb.pair_i[k] = 0
+            pb.pair_j[k] = 1
+            pb.xi[k] = 0.0
 
     @ti.kernel
     def _build_jlist(self, pb: ti.template()):
@@ -563,6 +591,7 @@ class Simulation:
 
     @ti.kernel
     def _reset_reference(self):
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self.x_ref[i] = self.position[i]
         self.box_ref[None] = self.box[None]
@@ -581,9 +610,12 @@ class Simulation:
     # ------------------------------------------------------------------ step parts
     @ti.func
     def _kick_drift_all(self):
+        """Half kick, drift and the affine box scaling of this step (the box is updated here, so
+        the pair loop sees the box the positions are in)."""
         dt = self.dt
         s = 1.0 + self.rate[None] * dt
         L = self.box[None] * s
+        self.box[None] = L
         for i in range(self.n):
             v = self.velocity[i] + 0.5 * dt / self.model.mass * self.force[i]
             self.velocity[i] = v
@@ -593,17 +625,37 @@ class Simulation:
             self.position[i] = x - L * ti.floor(x / L)
 
     @ti.func
-    def _pair_force(self, pb: ti.template(), k, hist_dt):
-        """Force of listed pair k (branch-free in the common path; see module docstring)."""
-        i = pb.pair_i[k]
-        j = pb.pair_j[k]
-        L = self.box[None]
-        d = self.position[j] - self.position[i]
-        d -= L * ti.floor(d * (1.0 / L) + 0.5)  # minimum image (floor: no libm call)
-        r = ti.sqrt(d.dot(d))
-        nrm = d * (1.0 / r)
+    def _pair_block(self, pb: ti.template(), k0, hist_dt, L, rate):
+        """Forces of the listed pairs k0 .. k0 + LANES - 1, computed as LANES-wide vectors.
+
+        Every quantity is a ti.Vector with one lane per pair, so LLVM emits SIMD arithmetic
+        (square root, division and the force laws, measured 1.9x faster than one pair at a
+        time); the per-pair loads and stores are unrolled lane loops. Lanes past ``npairs``
+        recompute the last pair and store nothing. L: box (m); rate: box strain rate (1/s).
+        Stores the force on i (N), the torque R f_t (N m, on both discs) and the tangential
+        stretch (m) of each pair. Branch-free (``ti.select``)."""
+        zero = ti.Vector([0.0] * LANES)  # default_fp is the run's precision (backend.init)
+        dx, dy, vx, vy, spin, xi_old = zero, zero, zero, zero, zero, zero
+        for c in ti.static(range(LANES)):
+            k = k0 + c
+            i = pb.pair_i[k]
+            j = pb.pair_j[k]
+            d = self.position[j] - self.position[i]
+            v = self.velocity[j] - self.velocity[i]
+            dx[c], dy[c], vx[c], vy[c] = d[0], d[1], v[0], v[1]
+            if ti.static(self.model.rotation):
+                spin[c] = self.omega[i] + self.omega[j]
+            if ti.static(self.model.tangential):
+                xi_old[c] = pb.xi[k]
+        # minimum image: both discs lie in [0, L], so one conditional shift per axis is exact
+        dx += ti.select(dx < -0.5 * L[0], L[0], 0.0) - ti.select(dx > 0.5 * L[0], L[0], 0.0)
+        dy += ti.select(dy < -0.5 * L[1], L[1], 0.0) - ti.select(dy > 0.5 * L[1], L[1], 0.0)
+        r2 = dx * dx + dy * dy
+        r = ti.sqrt(r2)
+        inv_r = r * (1.0 / r2)  # 1/r = r / r^2: the division runs beside the square root
+        nx, ny = dx * inv_r, dy * inv_r  # unit normal i -> j; tangent t = (-ny, nx)
         h = r - 2.0 * self.model.radius
-        fn_total = 0.0
+        fn_total = zero
         if ti.static(self.model.dlvo and self.model.dlvo_table > 0):  # zero beyond h_cut
             fn_total = dlvo_force_tabulated(h, self.dlvo_table, self.model.dlvo_table, self.inv_dh)
         elif ti.static(self.model.dlvo):
@@ -611,53 +663,68 @@ class Simulation:
                                   self.model.a_c, self.model.h_on, self.model.h_cut)
         touching = h < 0.0
         overlap = ti.max(-h, 0.0)
-        if overlap > self.model.max_overlap:
-            self.err[None] = ERR_OVERLAP
-            self.err_value[None] = overlap / self.model.radius
-            self.err_index[None] = k
-            self.stop[None] |= STOP_ERROR
-        vrel = self.velocity[j] - self.velocity[i] + self.rate[None] * d
-        fn_contact = ti.select(touching, normal_contact_force(overlap, vrel.dot(nrm), self.model.kn, self.model.cn), 0.0)
+        vx += rate[0] * dx  # relative velocity incl. the affine part rate * branch
+        vy += rate[1] * dy
+        fn_contact = ti.select(touching, normal_contact_force(overlap, vx * nx + vy * ny,
+                                                              self.model.kn, self.model.cn), 0.0)
         fn_total += fn_contact
-        f = -fn_total * nrm
-        ft = 0.0
+        fx, fy = -fn_total * nx, -fn_total * ny
+        ft, xi_new = zero, zero
         if ti.static(self.model.tangential):
-            tvec = ti.Vector([-nrm[1], nrm[0]])
-            vt = vrel.dot(tvec)
+            vt = vy * nx - vx * ny
             if ti.static(self.model.rotation):
-                vt -= self.model.radius * (self.omega[i] + self.omega[j])
-            ft_c, xi_c = tangential_force(pb.xi[k], vt, hist_dt, fn_contact, self.model.ks, self.model.cs, self.model.mu)
+                vt -= self.model.radius * spin
+            ft_c, xi_c = tangential_force(xi_old, vt, hist_dt, fn_contact, self.model.ks,
+                                          self.model.cs, self.model.mu)
             ft = ti.select(touching, ft_c, 0.0)
-            pb.xi[k] = ti.select(touching, xi_c, 0.0)  # history deleted at separation
-            f += ft * tvec
-        pb.force[k] = f
-        pb.torque[k] = self.model.radius * ft
-        pb.fn[k] = fn_total
-        pb.ft[k] = ft
+            xi_new = ti.select(touching, xi_c, 0.0)  # history deleted at separation
+            fx -= ft * ny
+            fy += ft * nx
+        for c in ti.static(range(LANES)):
+            k = k0 + c
+            pb.force[k] = ti.Vector([fx[c], fy[c]])
+            if ti.static(self.model.tangential):
+                pb.xi[k] = xi_new[c]
+            if ti.static(self.model.rotation):
+                pb.torque[k] = self.model.radius * ft[c]
 
     @ti.func
     def _pair_forces_all(self, pb: ti.template(), hist_dt):
-        for k in range(self.npairs[None]):
-            self._pair_force(pb, k, hist_dt)
+        """All pair forces into the pair buffer, one loop over blocks of LANES pairs (no sums
+        here: the gather adds them per disc). Summing straight into both discs in the serial
+        loop was measured slower (16.4 vs 14.9 ns per pair, one pair at a time: store-to-load
+        chains) than writing the buffer and gathering."""
+        L = self.box[None]
+        rate = self.rate[None]
+        npairs = self.npairs[None]
+        ti.loop_config(serialize=self.serial)
+        for b in range((npairs + LANES - 1) // LANES):
+            self._pair_block(pb, b * LANES, hist_dt, L, rate)
 
     @ti.func
     def _gather_one(self, pb: ti.template(), i):
+        """Sum the pair forces of disc i: pairs where it is second (k ascending), then its own
+        (k ascending), the order in which the serial pair loop adds them."""
         F = ti.Vector([0.0, 0.0])
         T = 0.0
-        for k in range(self.pair_start[i], self.pair_start[i + 1]):
-            F += pb.force[k]
-            T += pb.torque[k]
         for e in range(self.jstart[i], self.jstart[i + 1]):
             k = pb.jlist[e]
             F -= pb.force[k]
-            T += pb.torque[k]
+            if ti.static(self.model.rotation):
+                T += pb.torque[k]
+        for k in range(self.pair_start[i], self.pair_start[i + 1]):
+            F += pb.force[k]
+            if ti.static(self.model.rotation):
+                T += pb.torque[k]
         self.force[i] = F
         self.torque[i] = T
 
     @ti.func
-    def _gather_kick_all(self, pb: ti.template()):
+    def _kick_check_all(self, pb: ti.template()):
+        """Gather, second half kick, NaN / speed guards, and the rebuild test: displacement since
+        the list build after the next drift."""
         dt = self.dt
-        L = self.box[None] * (1.0 + self.rate[None] * dt)
+        L = self.box[None]
         scale = L / self.box_ref[None]
         vmax2 = (0.05 * self.model.radius / dt) ** 2
         for i in range(self.n):
@@ -672,22 +739,30 @@ class Simulation:
                 self.err_value[None] = ti.sqrt(v2) * dt / self.model.radius
                 self.err_index[None] = self.particle_id[i]
                 self.stop[None] |= STOP_ERROR
-            # displacement since the list build after the next drift (exact, up to the box scale)
             vn = v + 0.5 * dt / self.model.mass * self.force[i]
-            dx = grid.min_image(self.position[i] - self.x_ref[i] * scale, L) + vn * dt
+            dx = grid.min_image_inside(self.position[i] - self.x_ref[i] * scale, L) + vn * dt
             if dx.dot(dx) > self.disp_thr2[None]:
                 self.stop[None] |= STOP_REBUILD
 
     @ti.func
-    def _measure_now(self, pb: ti.template()):
-        """Stress (N/m, compressive positive) and kinetic energy (J); serial sums, fixed order."""
+    def _measure_now(self, pb: ti.template(), guard: ti.template()):
+        """Stress (N/m, compressive positive) and kinetic energy (J); serial sums, fixed order.
+        With ``guard`` (in the run) an overlap beyond numerics.max_overlap stops the run."""
         L = self.box[None]
         sxx = 0.0
         syy = 0.0
         sxy = 0.0
+        r_min = 2.0 * self.model.radius - self.model.max_overlap
+        r_min2 = r_min * r_min if r_min > 0 else -1.0
         ti.loop_config(serialize=True)
         for k in range(self.npairs[None]):
-            d = grid.min_image(self.position[pb.pair_j[k]] - self.position[pb.pair_i[k]], L)
+            d = grid.min_image_inside(self.position[pb.pair_j[k]] - self.position[pb.pair_i[k]], L)
+            if ti.static(guard):
+                if d.dot(d) < r_min2:
+                    self.err[None] = ERR_OVERLAP
+                    self.err_value[None] = (2.0 * self.model.radius - d.norm()) / self.model.radius
+                    self.err_index[None] = k
+                    self.stop[None] |= STOP_ERROR
             f = pb.force[k]
             sxx -= f[0] * d[0]
             syy -= f[1] * d[1]
@@ -708,7 +783,7 @@ class Simulation:
 
     @ti.kernel
     def _measure_kernel(self, pb: ti.template()):
-        self._measure_now(pb)
+        self._measure_now(pb, False)
 
     def _measure(self):
         self._measure_kernel(self.pb)
@@ -716,11 +791,10 @@ class Simulation:
     @ti.func
     def _end_of_step(self, pb: ti.template(), stop_calm):
         dt = self.dt
-        self.box[None] = self.box[None] * (1.0 + self.rate[None] * dt)
         self.step[None] += 1
         self.time[None] += dt
         if self.step[None] % self.interval == 0:
-            self._measure_now(pb)
+            self._measure_now(pb, True)
             s = self.stress[None]
             if self.servo_on[None] == 1:
                 pe = self.p_ext[None]
@@ -750,7 +824,7 @@ class Simulation:
         while done < max_steps:
             self._kick_drift_all()
             self._pair_forces_all(pb, self.dt)
-            self._gather_kick_all(pb)
+            self._kick_check_all(pb)
             self._end_of_step(pb, stop_calm)
             done += 1
             if self.stop[None] != 0:
@@ -761,14 +835,14 @@ class Simulation:
     def _step_parallel(self, pb: ti.template(), stop_calm: ti.i32) -> ti.i32:
         self._kick_drift_all()
         self._pair_forces_all(pb, self.dt)
-        self._gather_kick_all(pb)
+        self._kick_check_all(pb)
         self._end_of_step(pb, stop_calm)
         return self.stop[None]
 
     @ti.kernel
     def _compute_forces(self, pb: ti.template(), hist: ti.i32):
         """Forces at the current state without advancing time (history advanced if hist)."""
-        for k in range(self.npairs[None]):
-            self._pair_force(pb, k, self.dt * hist)
+        self._pair_forces_all(pb, self.dt * hist)
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self._gather_one(pb, i)

@@ -35,7 +35,7 @@ def initial_state():
 
 
 def trajectory(threads=None):
-    cfg = CFG if threads is None else CFG.replace(backend={"threads": threads})
+    cfg = CFG if threads is None else CFG.replace(backend={"threads": threads, "kernel": "parallel"})
     x, box, v, w = initial_state()
     sim = Simulation(cfg, x, box, v, w, warn=lambda *a: None)
     sim.set_servo(None)
@@ -53,7 +53,8 @@ backend.init("cpu", threads, "f64")
 import test_determinism as td
 sim, st = td.trajectory(threads)
 np.savez(sys.argv[3], position=st["position"], velocity=st["velocity"],
-         w=st["angular_velocity"], box=st["box"], rebuilds=sim.rebuilds)
+         w=st["angular_velocity"], box=st["box"], rebuilds=sim.rebuilds,
+         serial=sim.serial)
 """
 
 
@@ -100,6 +101,7 @@ def test_fresh_simulation_same_result(reference):
 def test_serial_vs_parallel_kernels_bitwise(reference, tmp_path):
     _, st = reference
     par = run_subprocess(2, tmp_path)
+    assert not par["serial"] and reference[0].serial  # the two kernels were compared
     assert np.array_equal(par["position"], st["position"])
     assert np.array_equal(par["velocity"], st["velocity"])
     assert np.array_equal(par["w"], st["angular_velocity"])

@@ -485,5 +485,5 @@ def test_rotation_compiled_out():
     sim = make(cfg, x, v)
     sim.run(5)
     assert np.all(sim.state()["angular_velocity"] == 0)
-    assert np.any(sim.torque.to_numpy() != 0)  # torque computed but not integrated
+    assert np.all(sim.torque.to_numpy() == 0)  # no torque summed when rotation is off
     assert sim.contacts().tangential_force[0] != 0

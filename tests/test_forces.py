@@ -25,8 +25,11 @@ def _dlvo_k(h: ti.types.ndarray(), out: ti.types.ndarray(), vdw: ti.f64, edl: ti
 @ti.kernel
 def _dlvo_tab_k(h: ti.types.ndarray(), out: ti.types.ndarray(), table: ti.template(),
                 n: ti.template(), inv_dh: ti.f64):
-    for i in range(h.shape[0]):
-        out[i] = forces.dlvo_force_tabulated(h[i], table, n, inv_dh)
+    for b in range(h.shape[0] // 8):  # lanes of 8 (h.size is a multiple of 8)
+        g = ti.Vector([h[8 * b + c] for c in ti.static(range(8))])
+        f = forces.dlvo_force_tabulated(g, table, n, inv_dh)
+        for c in ti.static(range(8)):
+            out[8 * b + c] = f[c]
 
 
 @ti.kernel
@@ -119,6 +122,15 @@ def test_dlvo_continuity_cap_and_cutoff():
     assert slope <= 1.01 * 2 * MODEL.vdw / MODEL.a_c**3  # |dF/dh| of vdW at contact bounds it
 
 
+def dlvo_tab_ti(h, fld, ntab):
+    """The tabulated law in lanes of 8 over h (padded to a multiple of 8)."""
+    hp = np.zeros(-(-len(h) // 8) * 8)
+    hp[: len(h)] = h
+    out = np.zeros_like(hp)
+    _dlvo_tab_k(hp, out, fld, ntab, ntab / MODEL.h_cut)
+    return out[: len(h)]
+
+
 def _table_field(table):
     fld = ti.field(ti.f64, len(table))
     fld.from_numpy(table)
@@ -131,8 +143,7 @@ def test_tabulated_equals_twin_and_direct(ntab):
     fld = _table_field(table)
     h = np.concatenate([RNG.uniform(-0.3 * R, 1.3 * MODEL.h_cut, 5000),
                         np.linspace(0, MODEL.h_cut, ntab + 1), [-R, 2 * MODEL.h_cut]])
-    out = np.zeros_like(h)
-    _dlvo_tab_k(h, out, fld, ntab, ntab / MODEL.h_cut)
+    out = dlvo_tab_ti(h, fld, ntab)
     twin = forces.dlvo_force_tabulated_np(h, table, MODEL.h_cut)
     f0 = abs(MODEL.pull_off)
     np.testing.assert_allclose(out, twin, rtol=1e-12, atol=1e-15 * f0)
@@ -150,8 +161,7 @@ def test_tabulated_equals_twin_and_direct(ntab):
     assert np.max(err[near] / np.abs(direct[near])) <= 1.02 * bound
     # and the bound is not loose by more than 2x near contact
     hh = (np.arange(ntab // 8) + 0.5) * MODEL.h_cut / ntab
-    o2 = np.zeros_like(hh)
-    _dlvo_tab_k(hh, o2, fld, ntab, ntab / MODEL.h_cut)
+    o2 = dlvo_tab_ti(hh, fld, ntab)
     rel = np.abs(o2 - forces.dlvo_force_np(hh, *DL)) / f0
     assert rel.max() >= 0.5 * bound
 

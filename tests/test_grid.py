@@ -64,8 +64,10 @@ class _Fields:
         self.cap = NMAX * NMAX
         self.pair_i = ti.field(ti.i32, self.cap)
         self.pair_j = ti.field(ti.i32, self.cap)
+        self.slots = NMAX
+        self.slot_j = ti.field(ti.i32, NMAX * NMAX)
 
-    def pairs(self, x, box, r, max_cells=(CMAX, CMAX), capacity=None):
+    def pairs(self, x, box, r, max_cells=(CMAX, CMAX), capacity=None, slots=None, serial=False):
         n = len(x)
         xp = np.zeros((NMAX, 2))
         xp[:n] = x
@@ -73,13 +75,14 @@ class _Fields:
         self.box[None] = list(box)
         ncx, ncy = grid.grid_shape(box, r, max_cells)
         grid.bin_discs(self.position, self.box, n, ncx, ncy, self.cell_of, self.cell_start,
-                       self.cell_cursor, self.cell_items)
+                       self.cell_cursor, self.cell_items, serial)
         cap = self.cap if capacity is None else capacity
-        total = grid.build_half_list(self.position, self.box, n, ncx, ncy, r, self.cell_of,
-                                     self.cell_start, self.cell_items, self.pair_start,
-                                     self.pair_i, self.pair_j, cap)
-        if total > cap:
-            return total, None
+        slots = self.slots if slots is None else slots
+        total, most = grid.build_half_list(self.position, self.box, n, ncx, ncy, r, self.cell_of,
+                                           self.cell_start, self.cell_items, self.slot_j, slots,
+                                           self.pair_start, self.pair_i, self.pair_j, cap, serial)
+        if total > cap or most > slots:
+            return (total, most), None
         pi = self.pair_i.to_numpy()[:total]
         pj = self.pair_j.to_numpy()[:total]
         return total, (pi, pj, self.pair_start.to_numpy()[: n + 1], self.cell_items.to_numpy()[:n],
@@ -93,11 +96,12 @@ def fields():
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, NMAX),
-       wx=st.floats(2.0, 6.5), wy=st.floats(2.0, 6.5), edge=st.sampled_from([0.0, 0.3, 1.0]))
-def test_half_list_equals_brute_force(fields, seed, n, wx, wy, edge):
+       wx=st.floats(2.0, 6.5), wy=st.floats(2.0, 6.5), edge=st.sampled_from([0.0, 0.3, 1.0]),
+       serial=st.booleans())
+def test_half_list_equals_brute_force(fields, seed, n, wx, wy, edge, serial):
     box = np.array([wx * RL, wy * RL])
     x = config_points(seed, n, box, edge)
-    total, out = fields.pairs(x, box, RL)
+    total, out = fields.pairs(x, box, RL, serial=serial)
     pi, pj, start, items, cell_of, (ncx, ncy) = out
     assert np.all(pi < pj)
     got = set(zip(pi.tolist(), pj.tolist()))
@@ -120,8 +124,14 @@ def test_overflow_is_reported_not_truncated(fields):
     x = rng.random((40, 2)) * box
     total, out = fields.pairs(x, box, RL)
     assert out is not None and total > 10
-    total2, out2 = fields.pairs(x, box, RL, capacity=10)
+    (total2, most), out2 = fields.pairs(x, box, RL, capacity=10)
     assert out2 is None and total2 == total
+    # the per-disc scratch slots: a full one is reported with the count it needed
+    per_disc = np.bincount(out[0], minlength=40)
+    (total3, most3), out3 = fields.pairs(x, box, RL, slots=int(per_disc.max()) - 1)
+    assert out3 is None and total3 == total and most3 == per_disc.max()
+    total4, out4 = fields.pairs(x, box, RL, slots=int(per_disc.max()))
+    assert out4 is not None and total4 == total
 
 
 def test_grid_shape():
