@@ -28,9 +28,13 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--n", type=int, default=9000, help="number of discs")
     b.add_argument("--threads", type=int, nargs="*", default=None, help="thread counts (default 1 2)")
     b.add_argument("--steps", type=int, default=2000, help="timed steps per measurement")
+    b.add_argument("--relax", type=int, default=20000, help="untimed relaxation steps of the scene")
     b.add_argument("--json", action="store_true", help="one JSON object per measurement")
     b.add_argument("--arch", default="cpu")
-    b.add_argument("--what", choices=["engine", "cells", "render", "all"], default="engine")
+    b.add_argument("--kernel", choices=["auto", "serial", "parallel", "both"], default="auto",
+                   help="step kernel (backend.kernel); both = serial and parallel rows")
+    b.add_argument("--what", choices=["engine", "cells", "render", "lammps", "all"], default="engine",
+                   help="lammps: the same scene in LAMMPS (lmp on the PATH), --threads = MPI ranks")
 
     s = sub.add_parser("summary", help="per-load-step table of a run file")
     s.add_argument("run_file")

@@ -1,0 +1,73 @@
+"""The LAMMPS side of the benchmark: its inputs hold our scene and force laws, and (where `lmp` is
+installed) LAMMPS sees the same pressure as our engine for the same state."""
+
+import shutil
+
+import numpy as np
+import pytest
+
+from taichi_dem import bench_lammps, config, model
+from taichi_dem.forces import dlvo_force_np
+
+CFG = config.Config()
+MD = model.build_model(CFG)
+R = MD.radius
+
+
+def _state(n=30, seed=2):
+    rng = np.random.default_rng(seed)
+    box = np.array([40 * R, 30 * R])
+    return {"position": rng.random((n, 2)) * box, "velocity": rng.normal(0, 1e-4, (n, 2)),
+            "angular_velocity": rng.normal(0, 1e4, n), "box": box}
+
+
+def _section(lines, title, n):
+    k = lines.index(title) + 2
+    return np.array([[float(v) for v in line.split()] for line in lines[k:k + n]])
+
+
+def test_inputs_hold_the_scene_and_the_laws(tmp_path):
+    st = _state()
+    bench_lammps.write_inputs(tmp_path, st, MD, steps=10, warmup=0)
+    lines = (tmp_path / "scene.data").read_text().splitlines()
+    atoms = _section(lines, "Atoms # sphere", 30)
+    vel = _section(lines, "Velocities", 30)
+    assert np.array_equal(atoms[:, 4:6], st["position"])  # exact (repr round trip)
+    assert np.all(atoms[:, 2] == 2 * R) and np.all(atoms[:, 6] == 0)
+    assert np.array_equal(vel[:, 1:3], st["velocity"]) and np.array_equal(vel[:, 6], st["angular_velocity"])
+    assert f"0 {float(st['box'][0])!r} xlo xhi" in lines
+    # the table: the capped, switched DLVO force in centre distance, R .. 2R + h_cut
+    tab = (tmp_path / "dlvo.table").read_text().splitlines()
+    head = tab[tab.index("DLVO") + 1].split()
+    samples = int(head[1])
+    rows = np.array([[float(v) for v in line.split()] for line in tab[-samples:]])
+    r, energy, force = rows[:, 1], rows[:, 2], rows[:, 3]
+    assert r[0] == R and r[-1] == pytest.approx(2 * R + MD.h_cut, rel=1e-15)
+    assert np.allclose(np.diff(r), MD.h_cut / MD.dlvo_table, rtol=1e-9)  # our table's spacing
+    np.testing.assert_allclose(force, dlvo_force_np(r - 2 * R, MD.vdw, MD.edl, MD.kappa, MD.a_c,
+                                                    MD.h_on, MD.h_cut), rtol=1e-12, atol=0)
+    assert np.all(force[r <= 2 * R] == -MD.pull_off)  # the cap below contact
+    assert energy[-1] == 0 and np.all(np.diff(energy[r >= 2 * R]) > -1e-30)
+    # the Hookean model: Kn, Kt, gamma = c / m_eff with m_eff = m / 2, mu, dampflag 1
+    text = (tmp_path / "in.bench").read_text()
+    m_eff = MD.mass / 2
+    assert (f"gran/hooke/history {MD.kn!r} {MD.ks!r} {MD.cn / m_eff!r} {MD.cs / m_eff!r} "
+            f"{MD.mu!r} 1 table linear {samples}") in text
+    assert f"set type 1 mass {MD.mass!r}" in text and f"timestep {MD.dt!r}" in text
+    assert "nve/sphere disc" in text and "enforce2d" in text
+
+
+@pytest.mark.skipif(shutil.which("lmp") is None, reason="LAMMPS (lmp) not installed")
+def test_lammps_sees_the_same_pressure(tmp_path):
+    """The relaxed bench scene (small), box still: the starting pressure (kinetic + virial) in
+    LAMMPS equals ours to 1e-4 (LAMMPS resamples the table in r^2 with splines)."""
+    from taichi_dem.bench import relaxed_scene
+
+    sim = relaxed_scene(n=400, relax=3000)
+    sim.set_servo(None)
+    sim.set_rate((0.0, 0.0))
+    sim.run(1)  # forces at the current state with the box still
+    bench_lammps.write_inputs(tmp_path, sim.state(history=False), sim.model, steps=5, warmup=0)
+    res = bench_lammps.run_lammps(tmp_path, ranks=1)
+    assert res["n"] == 400 and res["steps"] == 5
+    assert res["pressure_at_start"] == pytest.approx(sim.pressure(), rel=1e-4)
