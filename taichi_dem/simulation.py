@@ -2,26 +2,28 @@
 
 Order of one step (velocity Verlet, dt from the Model):
 
-1. ``kick_drift`` (per disc): v += dt/2 F/m, w += dt/2 T/I; x <- (x + v dt) * s, with
-   s = 1 + rate dt the affine box scaling of this step (homogeneous remapping; v is the
+1. ``kick_drift`` (per disc): v += dt/2 F/m, w += dt/2 T/I; box *= s and x <- (x + v dt) * s,
+   with s = 1 + rate dt the affine box scaling of this step (homogeneous remapping; v is the
    peculiar velocity); wrap x into the new box.
-2. ``pair_forces`` (per listed pair, i < j): minimum-image branch, gap h = r - 2R; DLVO (eq. 1,
-   capped at a_c, switched off smoothly at h_cut) plus, for h < 0, the normal spring-dashpot and
-   the tangential spring-dashpot-slider with per-pair history (relative velocity includes the
-   affine part rate * branch). Each pair writes its force on i and its torque into the pair
-   buffer (no atomics).
-3. ``gather`` (per disc): sums the forces of its pairs from the pair buffer in a fixed order
-   (atomic-free, deterministic); v += dt/2 F/m, w += dt/2 T/I; NaN / speed guards; predicts the
-   next step's displacement since the last list build and raises the rebuild flag if the skin
-   would be used up.
-4. ``end_of_step`` (serial): box *= s, step and time counters; every ``controller.interval``
-   steps the stress tensor, kinetic energy, the stress servo (``controller.py``) and the
-   equilibrium counter.
+2. ``pair_forces`` (listed pairs i < j, in blocks of LANES pairs computed as SIMD vectors):
+   minimum-image branch, gap h = r - 2R; DLVO (eq. 1, capped at a_c, switched off smoothly at
+   h_cut) plus, for h < 0, the normal spring-dashpot and the tangential spring-dashpot-slider
+   with per-pair history (relative velocity includes the affine part rate * branch). Each pair
+   writes its force on i and its torque into the pair buffer (no atomics).
+3. ``kick_check`` (per disc): gathers the forces of its pairs from the pair buffer in a fixed
+   order (atomic-free, deterministic); v += dt/2 F/m, w += dt/2 T/I; NaN / speed guards;
+   predicts the next step's displacement since the last list build and raises the rebuild flag
+   if the skin would be used up.
+4. ``end_of_step`` (serial): step and time counters; every ``controller.interval`` steps the
+   stress tensor, kinetic energy, the overlap guard, the stress servo (``controller.py``) and
+   the equilibrium counter.
 
-Steps run inside one kernel call per chunk: with 1 CPU thread a serial loop over steps (no
-per-step launch cost), with more threads one kernel call per step whose loops are parallel. A
-chunk ends at its step count, when the neighbour list must be rebuilt, on an error, or (if asked)
-when the equilibrium criteria have held for a window. Both modes give bitwise identical results.
+Steps run inside one kernel call per chunk. The serial kernel (``backend.kernel``, the default
+on the CPU below ``backend.PARALLEL_MIN_N`` discs) loops over steps inside one call with serial
+loops: no per-step launch or thread-pool cost. The parallel kernel is one call per step whose
+loops are parallel. A chunk ends at its step count, when the neighbour list must be rebuilt, on an
+error, or (if asked) when the equilibrium criteria have held for a window. Both kernels give
+bitwise identical results.
 
 Static parameters live in the :class:`~taichi_dem.model.Model`; terms switched off there (DLVO,
 tangential contact, rotation) are compiled out with ``ti.static``.
@@ -179,7 +181,6 @@ class Simulation:
         self.err = ti.field(ti.i32, ())
         self.err_value = ti.field(ti.f64, ())
         self.err_index = ti.field(ti.i32, ())
-        self.max_overlap_seen = ti.field(ti.f64, ())
         # grid
         box = np.asarray(box, dtype=np.float64)
         self._check_box(box)
