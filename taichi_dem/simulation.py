@@ -574,8 +574,10 @@ class Simulation:
     @ti.kernel
     def _build_jlist(self, pb: ti.template()):
         """CSR of the pairs in which each disc is the second member (serial, deterministic)."""
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n + 1):
             self.jstart[i] = 0
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self.jcursor[i] = 0
         ti.loop_config(serialize=True)
