@@ -27,12 +27,6 @@ def grid_shape(box, r_list: float, max_cells: tuple[int, int]) -> tuple[int, int
     return shape[0], shape[1]
 
 
-@ti.func
-def min_image(d, box):
-    """Minimum-image version of a separation vector d (m) in a box (Lx, Ly) (m)."""
-    return d - box * ti.floor(d / box + 0.5)
-
-
 @ti.kernel
 def bin_discs(position: ti.template(), box: ti.template(), n: ti.i32, ncx: ti.i32, ncy: ti.i32,
               cell_of: ti.template(), cell_start: ti.template(), cell_cursor: ti.template(),

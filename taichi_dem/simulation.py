@@ -633,8 +633,9 @@ class Simulation:
 
         Every quantity is a ti.Vector with one lane per pair, so LLVM emits SIMD arithmetic
         (square root, division and the force laws, measured 1.9x faster than one pair at a
-        time); the per-pair loads and stores are unrolled lane loops. Lanes past ``npairs``
-        recompute the last pair and store nothing. L: box (m); rate: box strain rate (1/s).
+        time); the per-pair loads and stores are unrolled lane loops. The list is padded to
+        whole blocks with a dummy pair (discs 0, 1) whose results nobody reads (a guarded store
+        per lane cost 130 us per step). L: box (m); rate: box strain rate (1/s).
         Stores the force on i (N), the torque R f_t (N m, on both discs) and the tangential
         stretch (m) of each pair. Branch-free (``ti.select``)."""
         zero = ti.Vector([0.0] * LANES)  # default_fp is the run's precision (backend.init)
@@ -706,8 +707,8 @@ class Simulation:
 
     @ti.func
     def _gather_one(self, pb: ti.template(), i):
-        """Sum the pair forces of disc i: pairs where it is second (k ascending), then its own
-        (k ascending), the order in which the serial pair loop adds them."""
+        """Sum the pair forces of disc i in a fixed order: the pairs where it is second
+        (k ascending), then its own (k ascending), i.e. k ascending overall."""
         F = ti.Vector([0.0, 0.0])
         T = 0.0
         for e in range(self.jstart[i], self.jstart[i + 1]):

@@ -223,3 +223,19 @@ def test_pairs_when_box_grows_past_initial_grid(random_discs):
     want, _ = brute_pairs(x, box, RL)
     assert (0, 1) in want
     assert sim_pairs(s) == want
+
+
+def test_scratch_slots_grow_instead_of_truncating(sim):
+    """A rebuild whose discs have more partners than the list build's scratch slots hold grows
+    the slots and still lists every pair (never a silent truncation)."""
+    rng = np.random.default_rng(5)
+    box = np.array([3.0 * RL, 3.0 * RL])
+    x = rng.random((NS, 2)) * box  # 24 discs in 9 list radii^2: several partners each
+    sim.set_state(x, box)
+    want = sim_pairs(sim)
+    sim.slots = 1
+    sim.slot_j = ti.field(ti.i32, NS)
+    sim._rebuild(sort=False)
+    per_disc = np.diff(sim.pair_start.to_numpy())
+    assert per_disc.max() > 1 and sim.slots > per_disc.max()
+    assert sim_pairs(sim) == want
