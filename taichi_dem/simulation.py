@@ -131,7 +131,6 @@ class Simulation:
         self.n = n = int(position.shape[0])
         if position.shape != (n, 2) or n < 2:
             raise ValueError(f"position has shape {position.shape}: need (N, 2) with N >= 2")
-        self.threads = cfg.backend.threads
         self.serial = backend.serial_kernel(cfg.backend, n)  # the step loop runs inside one kernel
         self.fp = ti.f64 if cfg.numerics.precision == "f64" else ti.f32
         fp = self.fp
