@@ -39,11 +39,10 @@ def write_inputs(folder, state: dict, md, steps: int, warmup: int) -> str:
     box (2,) m; ``md``: the :class:`~taichi_dem.model.Model`."""
     from .forces import dlvo_force_np
 
-    R = md.radius
     x, v, w, box = (np.asarray(state[k], float).tolist() for k in ("position", "velocity",
                                                                      "angular_velocity", "box"))
     n = len(x)
-    R, r_hi = float(R), float(2 * R + md.h_cut)
+    R, r_hi = float(md.radius), float(2 * md.radius + md.h_cut)
     with open(os.path.join(folder, "scene.data"), "w") as f:
         f.write(f"taichi-dem bench scene, {n} discs\n\n{n} atoms\n1 atom types\n\n")
         f.write(f"0 {box[0]!r} xlo xhi\n0 {box[1]!r} ylo yhi\n{-R!r} {R!r} zlo zhi\n\n")

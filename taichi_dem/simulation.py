@@ -126,7 +126,7 @@ class Simulation:
             raise RuntimeError("Taichi is not initialised: call taichi_dem.backend.init(...) first")
         _KEEP_ALIVE.append(self)
         self.cfg = cfg
-        self.model = m = model or build_model(cfg, warn=warn)
+        self.model = model or build_model(cfg, warn=warn)
         position = np.asarray(position, dtype=np.float64)
         self.n = n = int(position.shape[0])
         if position.shape != (n, 2) or n < 2:
@@ -467,7 +467,6 @@ class Simulation:
     # ------------------------------------------------------------------ neighbour list
     def _rebuild(self, sort: bool, keep_old: bool = False):
         """Rebuild the half list; carries tangential history across; grows the buffer if full."""
-        m = self.model
         if not keep_old:
             self._copy_to_old(self.pb)
         box = self.box.to_numpy().astype(np.float64)
