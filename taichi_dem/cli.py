@@ -60,22 +60,22 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "run":
-            from .protocol import run_command
+            from taichi_dem.protocol.oedometer import run_command
             return run_command(args)
         if args.command == "bench":
-            from .bench import bench_command
+            from taichi_dem.tools.bench import bench_command
             return bench_command(args)
         if args.command == "summary":
-            from .snapshot import summary_command
+            from taichi_dem.storage.runfile import summary_command
             return summary_command(args.run_file, as_json=args.json)
         if args.command == "cells":
-            from .cellfile import cells_command
+            from taichi_dem.storage.cellfile import cells_command
             return cells_command(args.run_file, as_json=args.json, out=args.out)
         if args.command == "report":
-            from .report import report_command
+            from taichi_dem.pictures.report import report_command
             return report_command(args.run_files, out=args.out)
         if args.command == "study":
-            from .study import study_command
+            from taichi_dem.tools.study import study_command
             return study_command(args)
     except (ValueError, FileNotFoundError, FileExistsError, PermissionError) as exc:
         print(f"taichi-dem {args.command}: error: {exc}", file=sys.stderr)

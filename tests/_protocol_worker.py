@@ -16,7 +16,7 @@ import signal
 import sys
 
 from taichi_dem import config as config_mod
-from taichi_dem.protocol import Oedometer
+from taichi_dem.protocol.oedometer import Oedometer
 
 
 def killafter(config: str, out: str, k: int) -> None:

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from taichi_dem.snapshot import LOAD_STEP_COLUMNS, RunReader, RunWriter, Snapshot
+from taichi_dem.storage.runfile import LOAD_STEP_COLUMNS, RunReader, RunWriter, Snapshot
 
 N = 7
 NAMES = ["p_target", "strain_rate"]

@@ -1,6 +1,6 @@
 """Shared fixtures of the engine tests: Taichi on the CPU (1 thread, f64), initialised once.
 
-``taichi_dem.backend.init`` with other settings resets Taichi and invalidates every Simulation
+``taichi_dem.engine.backend.init`` with other settings resets Taichi and invalidates every Simulation
 built before, so tests that need other thread counts or precision run in a subprocess
 (see tests/test_determinism.py).
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from taichi_dem import backend
+from taichi_dem.engine import backend
 
 
 @pytest.fixture(scope="session", autouse=True)

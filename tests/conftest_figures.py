@@ -1,8 +1,8 @@
 """Small seeded run files (and their cells) for the figure and report tests.
 
 Imported explicitly by tests/test_figures.py and tests/test_report.py (not a pytest conftest).
-Run files are written with ``taichi_dem.snapshot.RunWriter`` from a seeded packing
-(``taichi_dem.packings.jammed_packing``) with made-up load-step rows: the box shrinks a little
+Run files are written with ``taichi_dem.storage.runfile.RunWriter`` from a seeded packing
+(``taichi_dem.analysis.packings.jammed_packing``) with made-up load-step rows: the box shrinks a little
 per step and a decreasing fraction of the contacts is removed, so cells get smaller and more
 numerous with the step, like in the paper.
 """
@@ -13,8 +13,8 @@ import os
 
 import numpy as np
 
-from taichi_dem.packings import jammed_packing
-from taichi_dem.snapshot import LOAD_STEP_COLUMNS, RunWriter, Snapshot
+from taichi_dem.analysis.packings import jammed_packing
+from taichi_dem.storage.runfile import LOAD_STEP_COLUMNS, RunWriter, Snapshot
 
 RADIUS = 1.0e-6
 NAMES = ["p_target"]
@@ -61,18 +61,18 @@ def make_run_file(path, mu: float = 0.5, n_steps: int = 4, n: int = 300, seed: i
 
 
 def write_cells(path) -> None:
-    """The companion cells file via taichi_dem.cellfile when that module exists."""
+    """The companion cells file via taichi_dem.storage.cellfile when that module exists."""
     try:
-        from taichi_dem import cellfile
+        from taichi_dem.storage import cellfile
     except ImportError:
         return
     cellfile.cells_command(os.fspath(path), as_json=False, out=None)
 
 
 def cells_from_run(path) -> list[dict]:
-    """Per-step cell dicts computed directly with taichi_dem.cells (fallback for load_cells)."""
-    from taichi_dem.cells import find_cells
-    from taichi_dem.snapshot import RunReader
+    """Per-step cell dicts computed directly with taichi_dem.analysis.cells (fallback for load_cells)."""
+    from taichi_dem.analysis.cells import find_cells
+    from taichi_dem.storage.runfile import RunReader
     out = []
     with RunReader(path) as run:
         for i in range(len(run.load_steps()["index"])):
@@ -90,7 +90,7 @@ def cells_from_run(path) -> list[dict]:
 
 def load_with_cells(path):
     """figures.load_run, with cells from cells_from_run when no companion file exists."""
-    from taichi_dem.figures import load_run
+    from taichi_dem.pictures.figures import load_run
     rd = load_run(path)
     if rd.cells is None:
         rd.cells = cells_from_run(path)

@@ -6,8 +6,10 @@ import shutil
 import numpy as np
 import pytest
 
-from taichi_dem import bench_lammps, config, model
-from taichi_dem.forces import dlvo_force_np
+from taichi_dem.tools import bench_lammps
+from taichi_dem import config
+from taichi_dem.engine import model
+from taichi_dem.engine.forces import dlvo_force_np
 
 CFG = config.Config()
 MD = model.build_model(CFG)
@@ -61,7 +63,7 @@ def test_inputs_hold_the_scene_and_the_laws(tmp_path):
 def test_lammps_sees_the_same_pressure(tmp_path):
     """The relaxed bench scene (small), box still: the starting pressure (kinetic + virial) in
     LAMMPS equals ours to 1e-4 (LAMMPS resamples the table in r^2 with splines)."""
-    from taichi_dem.bench import relaxed_scene
+    from taichi_dem.tools.bench import relaxed_scene
 
     sim = relaxed_scene(n=400, relax=3000)
     sim.set_servo(None)

@@ -6,11 +6,11 @@ import h5py
 import numpy as np
 import pytest
 
-from taichi_dem import packings as P
-from taichi_dem.cellfile import MissingDataError, cells_command, cells_path, load_cells
-from taichi_dem.cells import find_cells
+from taichi_dem.analysis import packings as P
+from taichi_dem.storage.cellfile import MissingDataError, cells_command, cells_path, load_cells
+from taichi_dem.analysis.cells import find_cells
 
-snapshot = pytest.importorskip("taichi_dem.snapshot")
+snapshot = pytest.importorskip("taichi_dem.storage.runfile")
 
 
 def _snap(x, box, pairs, k):

@@ -4,8 +4,8 @@ pruning, non-disc faces, a networkx cross-check of the face traversal and bad in
 import numpy as np
 import pytest
 
-from taichi_dem import packings as P
-from taichi_dem.cells import find_cells, polygon_shape
+from taichi_dem.analysis import packings as P
+from taichi_dem.analysis.cells import find_cells, polygon_shape
 
 SHIFT = (0.37, 1.91)   # moves discs across the periodic boundary
 
@@ -95,7 +95,7 @@ def test_polygon_in_ellipse_uniform_parametric(beta, theta):
 
 def test_polygon_equal_sides_in_ellipse_bias():
     # equal-sided c-gons inscribed in an ellipse (ellipse_model): documented bias of b/a
-    from taichi_dem.ellipse_model import inscribed_polygon
+    from taichi_dem.analysis.ellipse_model import inscribed_polygon
     for c in (6, 8, 12):
         for beta in (0.5, 0.7, 0.9):
             s = polygon_shape(inscribed_polygon(c, beta)["vertices"])
@@ -189,7 +189,7 @@ def test_contractible_patch_outer_face_and_networkx():
     # same rotation system through networkx: identical face sizes
     g = nx.PlanarEmbedding()
     main = np.flatnonzero(res.main_component)
-    from taichi_dem.cells import prune
+    from taichi_dem.analysis.cells import prune
     pk = pairs[inner][prune(pairs[inner], len(x))]
     pk = pk[res.main_component[pk[:, 0]]]
     for v in main:

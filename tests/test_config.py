@@ -6,7 +6,8 @@ import math
 
 import pytest
 
-from taichi_dem import config, model
+from taichi_dem import config
+from taichi_dem.engine import model
 from taichi_dem.config import Config, ConfigError
 
 

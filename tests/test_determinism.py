@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from taichi_dem import config
-from taichi_dem.simulation import Simulation
+from taichi_dem.engine.simulation import Simulation
 
 N = 40
 STEPS = 600
@@ -47,7 +47,7 @@ def trajectory(threads=None):
 _SCRIPT = r"""
 import sys, json, numpy as np
 sys.path.insert(0, sys.argv[2])
-from taichi_dem import backend
+from taichi_dem.engine import backend
 threads = int(sys.argv[1])
 backend.init("cpu", threads, "f64")
 import test_determinism as td

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from taichi_dem.ellipse_model import (cell_volume_ratio, inscribed_polygon, model_curves,
+from taichi_dem.analysis.ellipse_model import (cell_volume_ratio, inscribed_polygon, model_curves,
                                       regular_polygon_ratio)
 
 

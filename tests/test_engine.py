@@ -7,8 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from taichi_dem import config, forces, model
-from taichi_dem.simulation import Simulation, SimulationError
+from taichi_dem import config
+from taichi_dem.engine import forces
+from taichi_dem.engine import model
+from taichi_dem.engine.simulation import Simulation, SimulationError
 
 QUIET = dict(warn=lambda *a: None)
 BASE = config.Config()

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import conftest_figures as CF
-from taichi_dem import figures as F
+from taichi_dem.pictures import figures as F
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +59,7 @@ def test_cell_figures_explain_missing_companion_file(tmp_path):
     skipped = [m for m in msgs if m.startswith("fig05")]
     assert skipped
     try:
-        import taichi_dem.cellfile  # noqa: F401
+        import taichi_dem.storage.cellfile  # noqa: F401
         assert "taichi-dem cells" in skipped[0]
     except ImportError:
         assert "cell analysis not available" in skipped[0]

@@ -5,7 +5,10 @@ import numpy as np
 import pytest
 import taichi as ti
 
-from taichi_dem import config, controller, forces, model
+from taichi_dem import config
+from taichi_dem.engine import controller
+from taichi_dem.engine import forces
+from taichi_dem.engine import model
 
 MODEL = model.build_model(config.Config())
 DL = (MODEL.vdw, MODEL.edl, MODEL.kappa, MODEL.a_c, MODEL.h_on, MODEL.h_cut)

@@ -6,8 +6,10 @@ import taichi as ti
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from taichi_dem import config, grid, model
-from taichi_dem.simulation import Simulation
+from taichi_dem import config
+from taichi_dem.engine import grid
+from taichi_dem.engine import model
+from taichi_dem.engine.simulation import Simulation
 
 CFG = config.Config().replace(physics={"dlvo": False}, numerics={"chunk": 100})
 MODEL = model.build_model(CFG)

@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from taichi_dem import config, model
-from taichi_dem.bench import dense_scene
-from taichi_dem.controller import rate_cap
-from taichi_dem.initial import random_loose
-from taichi_dem.simulation import Simulation, SimulationError
+from taichi_dem import config
+from taichi_dem.engine import model
+from taichi_dem.tools.bench import dense_scene
+from taichi_dem.engine.controller import rate_cap
+from taichi_dem.protocol.initial import random_loose
+from taichi_dem.engine.simulation import Simulation, SimulationError
 
 QUIET = dict(warn=lambda *a: None)
 BASE = config.Config()

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from taichi_dem import packings as P
+from taichi_dem.analysis import packings as P
 
 
 @pytest.mark.parametrize("gen, args, z", [

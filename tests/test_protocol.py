@@ -28,10 +28,10 @@ import pytest
 
 from taichi_dem import cli
 from taichi_dem import config as config_mod
-from taichi_dem.controller import pressure_program, rate_cap
-from taichi_dem.model import build_model
-from taichi_dem.protocol import Oedometer
-from taichi_dem.snapshot import RunReader
+from taichi_dem.engine.controller import pressure_program, rate_cap
+from taichi_dem.engine.model import build_model
+from taichi_dem.protocol.oedometer import Oedometer
+from taichi_dem.storage.runfile import RunReader
 
 HERE = Path(__file__).parent
 WORKER = HERE / "_protocol_worker.py"
@@ -137,7 +137,7 @@ def _table(out) -> dict:
 
 def _fresh_sim(cfg, snap):
     """A new Simulation holding a stored snapshot (with tangential history and box rate)."""
-    from taichi_dem.simulation import Simulation
+    from taichi_dem.engine.simulation import Simulation
 
     sim = Simulation(cfg, snap.position, snap.box, snap.velocity, snap.angular_velocity)
     sim.set_state(snap.position, snap.box, snap.velocity, snap.angular_velocity,
@@ -307,7 +307,7 @@ def test_reader_process_reads_while_a_run_writes(scenes, tmp_path):
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     reads = []
     read_snap = [sys.executable, "-c",
-                 "import sys; from taichi_dem.snapshot import RunReader\n"
+                 "import sys; from taichi_dem.storage.runfile import RunReader\n"
                  "with RunReader(sys.argv[1]) as r:\n"
                  "    k = r.n_snapshots; r.load_steps()\n"
                  "    s = r.snapshot(-1) if k else None\n"
@@ -391,7 +391,7 @@ def test_kill_resume_bitwise(case, scenes, reference, tmp_path, capsys):
 @pytest.fixture()
 def no_compute(monkeypatch):
     """Any Simulation built (i.e. compute started) fails the test."""
-    from taichi_dem import simulation
+    from taichi_dem.engine import simulation
 
     def boom(*a, **k):
         raise AssertionError("a Simulation was built before the error")

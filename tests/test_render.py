@@ -10,7 +10,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from taichi_dem import render as R
+from taichi_dem.pictures import render as R
 
 RED = np.array(R.FORCE_COMPRESSIVE)
 DISC = np.array(R.DISC_FILL)

@@ -8,9 +8,9 @@ import re
 import pytest
 
 import conftest_figures as CF
-from taichi_dem import report as REP
+from taichi_dem.pictures import report as REP
 from taichi_dem.cli import main as cli_main
-from taichi_dem.figures import FIGURES
+from taichi_dem.pictures.figures import FIGURES
 
 
 @pytest.fixture(scope="module")
@@ -22,9 +22,9 @@ def two_runs(tmp_path_factory):
 
 def test_report_contains_every_figure_and_the_table(two_runs, tmp_path):
     try:
-        import taichi_dem.cellfile  # noqa: F401
+        import taichi_dem.storage.cellfile  # noqa: F401
     except ImportError:
-        pytest.skip("taichi_dem.cellfile not available: cell figures cannot be embedded")
+        pytest.skip("taichi_dem.storage.cellfile not available: cell figures cannot be embedded")
     out = tmp_path / "r.html"
     assert cli_main(["report", *two_runs, "--out", str(out)]) == 0
     text = out.read_text(encoding="utf-8")

@@ -13,8 +13,8 @@ import h5py
 import numpy as np
 import pytest
 
-from taichi_dem import snapshot as S
-from taichi_dem.snapshot import (LOAD_STEP_COLUMNS, SCHEMA_VERSION, RunFileError, RunReader,
+from taichi_dem.storage import runfile as S
+from taichi_dem.storage.runfile import (LOAD_STEP_COLUMNS, SCHEMA_VERSION, RunFileError, RunReader,
                                  RunWriter, Snapshot, check_output_path, summary_command)
 
 sys.path.insert(0, str(Path(__file__).parent))

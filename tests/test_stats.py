@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from taichi_dem import packings as P
-from taichi_dem import stats as S
-from taichi_dem.cells import find_cells
+from taichi_dem.analysis import packings as P
+from taichi_dem.analysis import stats as S
+from taichi_dem.analysis.cells import find_cells
 
 
 def _powerlaw(n, alpha, xmin, seed):

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from taichi_dem import study
+from taichi_dem.tools import study
 
 
 def test_tv_distance():

@@ -6,8 +6,8 @@ usage: viz/render_frames.py RUN.h5 --out DIR [--size 1600]
 import argparse
 import sys
 
-from taichi_dem.render import FrameWriter, make_animation
-from taichi_dem.snapshot import RunReader
+from taichi_dem.pictures.render import FrameWriter, make_animation
+from taichi_dem.storage.runfile import RunReader
 
 
 def main(argv=None) -> int:

@@ -14,7 +14,7 @@ systematic error". (The floor is measured at the default settings rather than at
 settings because a reference run costs ~10 default runs; the spread is a property of N and the
 protocol, not of the step size.)
 
-Micro errors (two-disc scenes, :class:`~taichi_dem.simulation.Simulation` directly) versus
+Micro errors (two-disc scenes, :class:`~taichi_dem.engine.simulation.Simulation` directly) versus
 ``numerics.dt_safety``: restitution against exp(-pi zeta / sqrt(1 - zeta^2)), adhesive equilibrium
 overlap against F0 / k_n, energy drift per unit time without damping.
 
@@ -76,7 +76,7 @@ COLUMNS = ["name", "knob", "value", "is_default", "role", "mu", "seed", "n", "ok
 
 # ----------------------------------------------------------------------------- settings
 def _default_value(knob: str):
-    from .config import Config
+    from taichi_dem.config import Config
 
     sec, key, _, _ = KNOBS[knob]
     v = getattr(getattr(Config(), sec), key)
@@ -94,7 +94,7 @@ def _overrides(values: dict) -> dict:
 
 def base_config(n: int, mu: float, quick: bool, seed: int = 1):
     """The study's scene: the default config at N discs (no output, render off)."""
-    from .config import Config
+    from taichi_dem.config import Config
 
     cfg = Config().replace(
         system={"n": n, "seed": seed}, physics={"friction": mu},
@@ -144,8 +144,8 @@ def _cost_guess(s: dict) -> float:
 
 # ----------------------------------------------------------------------------- one run
 def _cell_stats(snap, radius):
-    from .cells import find_cells
-    from .stats import order_distribution
+    from taichi_dem.analysis.cells import find_cells
+    from taichi_dem.analysis.stats import order_distribution
 
     res = find_cells(snap.position, snap.box, snap.contact_pairs, radius=radius)
     pc = order_distribution(res.order)
@@ -158,9 +158,9 @@ def run_setting(spec: dict) -> dict:
     import io
     import tempfile
 
-    from . import backend
-    from .protocol import Oedometer
-    from .snapshot import RunReader
+    from taichi_dem.engine import backend
+    from taichi_dem.protocol.oedometer import Oedometer
+    from taichi_dem.storage.runfile import RunReader
 
     cfg = base_config(spec["n"], spec["mu"], spec["quick"], spec["seed"])
     if spec["over"]:
@@ -197,9 +197,9 @@ def run_setting(spec: dict) -> dict:
 # ----------------------------------------------------------------------------- micro errors
 def micro_errors(dt_safety: float) -> dict:
     """Two-disc errors at one dt_safety: restitution, delta0, undamped energy drift per second."""
-    from . import backend
-    from .config import Config
-    from .simulation import Simulation
+    from taichi_dem.engine import backend
+    from taichi_dem.config import Config
+    from taichi_dem.engine.simulation import Simulation
 
     backend.init("cpu", 1, "f64")
     quiet = dict(warn=lambda *a: None)
@@ -237,7 +237,7 @@ def micro_errors(dt_safety: float) -> dict:
     md = sim.model
 
     def energy():
-        from .forces import dlvo_energy_np
+        from taichi_dem.engine.forces import dlvo_energy_np
 
         s = sim.state()
         ke = 0.5 * md.mass * float((s["velocity"] ** 2).sum())

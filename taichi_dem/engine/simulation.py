@@ -25,7 +25,7 @@ loops are parallel. A chunk ends at its step count, when the neighbour list must
 error, or (if asked) when the equilibrium criteria have held for a window. Both kernels give
 bitwise identical results.
 
-Static parameters live in the :class:`~taichi_dem.model.Model`; terms switched off there (DLVO,
+Static parameters live in the :class:`~taichi_dem.engine.model.Model`; terms switched off there (DLVO,
 tangential contact, rotation) are compiled out with ``ti.static``.
 """
 
@@ -36,12 +36,13 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from . import backend, grid
-from .config import Config
-from .controller import servo_rate
-from .forces import (dlvo_force, dlvo_force_tabulated, dlvo_table_np, normal_contact_force,
+from taichi_dem.engine import backend
+from taichi_dem.engine import grid
+from taichi_dem.config import Config
+from taichi_dem.engine.controller import servo_rate
+from taichi_dem.engine.forces import (dlvo_force, dlvo_force_tabulated, dlvo_table_np, normal_contact_force,
                      tangential_force)
-from .model import Model, build_model, warn_stderr
+from taichi_dem.engine.model import Model, build_model, warn_stderr
 
 LANES = 8  # pairs per SIMD block in the pair loop (8: 192 us, 4: 217 us, 1: 366 us here)
 
@@ -117,13 +118,13 @@ class Simulation:
 
     ``position`` (N, 2) m inside [0, Lx) x [0, Ly), ``box`` (Lx, Ly) m, optional ``velocity``
     (N, 2) m/s and ``angular_velocity`` (N,) rad/s. Taichi must be initialised first
-    (:func:`taichi_dem.backend.init`).
+    (:func:`taichi_dem.engine.backend.init`).
     """
 
     def __init__(self, cfg: Config, position, box, velocity=None, angular_velocity=None,
                  model: Model | None = None, *, warn=warn_stderr):
         if backend.current() is None:
-            raise RuntimeError("Taichi is not initialised: call taichi_dem.backend.init(...) first")
+            raise RuntimeError("Taichi is not initialised: call taichi_dem.engine.backend.init(...) first")
         _KEEP_ALIVE.append(self)
         self.cfg = cfg
         self.model = model or build_model(cfg, warn=warn)

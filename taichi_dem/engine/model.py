@@ -11,7 +11,7 @@ import math
 import sys
 from dataclasses import dataclass
 
-from .config import Config, ConfigError
+from taichi_dem.config import Config, ConfigError
 
 
 @dataclass(frozen=True)
@@ -138,7 +138,7 @@ def build_model(cfg: Config, *, warn=warn_stderr) -> Model:
     h_cut = p.dlvo_cutoff if p.dlvo else 0.0
     if p.dlvo and h_cut <= 0:
         raise ConfigError("[physics] dlvo_cutoff = 0 with dlvo = true: need a cutoff gap > 0 m")
-    from .forces import dlvo_force_np, dlvo_energy_np  # numpy twins, no Taichi needed
+    from taichi_dem.engine.forces import dlvo_force_np, dlvo_energy_np  # numpy twins, no Taichi needed
 
     h_on = 0.5 * h_cut
     F0 = -float(dlvo_force_np(0.0, vdw, edl, kappa, p.min_separation, h_on, h_cut)) if p.dlvo else 0.0
@@ -167,7 +167,7 @@ def estimate_run(cfg: Config, particle_steps_per_s: float = 5e6) -> dict:
     Good to a factor ~2; ``particle_steps_per_s`` is the engine speed (``taichi-dem bench``).
     Returns {"steps", "seconds", "dt", "zeta", "message"}.
     """
-    from .controller import pressure_program
+    from taichi_dem.engine.controller import pressure_program
 
     p = cfg.physics
     md = build_model(cfg, warn=lambda *a: None)

@@ -8,7 +8,7 @@ Layout (schema "taichi-dem-cells", version 1):
   ``area`` (F,) m^2, ``area_over_vg`` (F,), ``aspect_ratio`` (F,), ``orientation`` (F,) rad,
   ``centroid`` (F,2) m, ``encloses_floating`` (F,) bool, ``members`` (sum c,),
   ``member_offsets`` (F+1,); attributes: the :meth:`CellResult.summary` scalars, the volume fit
-  (``fit_*``, :func:`taichi_dem.stats.cell_statistics`) and the load-step row (``p_ext``,
+  (``fit_*``, :func:`taichi_dem.analysis.stats.cell_statistics`) and the load-step row (``p_ext``,
   ``P_star``, ``p``, ``e``, ``load_step`` index, ``snapshot``);
 * ``summary/<column>`` (S,) datasets: the same scalars, one row per analysed load step.
 
@@ -25,8 +25,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from .cells import find_cells
-from .stats import cell_statistics
+from taichi_dem.analysis.cells import find_cells
+from taichi_dem.analysis.stats import cell_statistics
 
 __all__ = ["MissingDataError", "cells_path", "analyse_run", "write_cells_file", "load_cells",
            "cells_command", "SCHEMA", "VERSION"]
@@ -50,7 +50,7 @@ def cells_path(run_path: str | os.PathLike) -> Path:
 
 
 def _open_run(run_path: str):
-    from .snapshot import RunReader   # lazy: h5py SWMR reader owned by snapshot.py
+    from taichi_dem.storage.runfile import RunReader   # lazy: h5py SWMR reader owned by snapshot.py
     return RunReader(run_path)
 
 

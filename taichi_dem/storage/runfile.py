@@ -53,7 +53,7 @@ try:
 except ImportError:  # pragma: no cover - not POSIX
     fcntl = None
 
-from . import __version__
+from taichi_dem import __version__
 
 SCHEMA = "taichi-dem-run"
 SCHEMA_VERSION = 1

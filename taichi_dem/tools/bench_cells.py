@@ -1,8 +1,8 @@
-"""Benchmark of :func:`taichi_dem.cells.find_cells` against a networkx face traversal.
+"""Benchmark of :func:`taichi_dem.analysis.cells.find_cells` against a networkx face traversal.
 
-``python -m taichi_dem.bench_cells [--json] [--sizes 9000 144000] [--nx-max 144000]``
+``python -m taichi_dem.tools.bench_cells [--json] [--sizes 9000 144000] [--nx-max 144000]``
 
-For each seeded jammed-like packing (:func:`taichi_dem.packings.jammed_packing`) it times
+For each seeded jammed-like packing (:func:`taichi_dem.analysis.packings.jammed_packing`) it times
 
 * ``find_cells`` (pruning, rotation system, face tracing, areas, shapes, members), best of
   ``repeat`` runs, with the peak of Python-tracked allocations (tracemalloc) of one run;
@@ -26,8 +26,8 @@ import tracemalloc
 
 import numpy as np
 
-from .cells import _half_edges, find_cells, prune
-from .packings import jammed_packing
+from taichi_dem.analysis.cells import _half_edges, find_cells, prune
+from taichi_dem.analysis.packings import jammed_packing
 
 __all__ = ["bench_cells", "networkx_faces"]
 
@@ -123,7 +123,7 @@ def bench_cells(json: bool = False, sizes=(9000, 144000), repeat: int = 3, nx_ma
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m taichi_dem.bench_cells", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m taichi_dem.tools.bench_cells", description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--sizes", type=int, nargs="+", default=[9000, 144000])
     ap.add_argument("--repeat", type=int, default=3)

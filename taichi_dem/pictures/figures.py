@@ -5,7 +5,7 @@ config).  Figures 2 and 4 need only :meth:`RunReader.load_steps`; the cell figur
 the companion cells file (``load_cells(run_path)``, written by ``taichi-dem cells RUN.h5``).
 A run still in progress gives the figures of the load steps done so far.
 
-Per-step cell dicts (from :func:`taichi_dem.cellfile.load_cells`) are read through
+Per-step cell dicts (from :func:`taichi_dem.storage.cellfile.load_cells`) are read through
 :func:`cell_arrays`, which accepts the CellResult field names (``order``, ``area`` or
 ``area_over_vg``, ``aspect_ratio``, ``members``/``member_offsets``, ``z``, ``c_mean``, ...).
 
@@ -59,7 +59,7 @@ class RunData:
     def snapshot(self, i: int):
         """Equilibrated snapshot of load step i (read on demand, cached)."""
         if i not in self._snapshots:
-            from .snapshot import RunReader
+            from taichi_dem.storage.runfile import RunReader
             with RunReader(self.path) as run:
                 self._snapshots[i] = run.load_step_snapshot(i)
         return self._snapshots[i]
@@ -82,7 +82,7 @@ def load_run(path: str, cells: bool = True) -> RunData:
     A missing cells companion file is not an error here: ``cells`` stays None and
     ``cells_error`` holds the MissingDataError message (naming ``taichi-dem cells RUN.h5``).
     """
-    from .snapshot import RunReader
+    from taichi_dem.storage.runfile import RunReader
     with RunReader(path) as run:
         steps = {k: np.asarray(v) for k, v in run.load_steps().items()}
         rd = RunData(path=os.fspath(path), steps=steps, config=run.config, radius=run.radius,
@@ -91,7 +91,7 @@ def load_run(path: str, cells: bool = True) -> RunData:
                      n_particles=int(run.n_particles), n_snapshots=int(run.n_snapshots))
     if cells:
         try:
-            from .cellfile import load_cells
+            from taichi_dem.storage.cellfile import load_cells
             rd.cells = list(load_cells(path))
         except FileNotFoundError as exc:  # MissingDataError is a FileNotFoundError
             rd.cells_error = str(exc)
@@ -224,9 +224,9 @@ def size_fits(v: np.ndarray, vmin: float | None = None) -> dict[str, float]:
 
 
 def _ellipse_model_curve(c: np.ndarray, beta: float):
-    """v_c/v_g of the elliptical-polygon model (taichi_dem.ellipse_model), or None."""
+    """v_c/v_g of the elliptical-polygon model (taichi_dem.analysis.ellipse_model), or None."""
     try:
-        from . import ellipse_model as em
+        from taichi_dem.analysis import ellipse_model as em
     except ImportError:
         return None
     for name in ("volume_ratio", "v_over_vg", "model_volume", "elliptical_polygon_volume",
@@ -549,7 +549,7 @@ def fig10_ellipses(runs, out_dir, pdf=True, orders=(4, 6, 8, 12, 20, 40)):
 
 def fig3_frames(runs, out_dir, pdf=False, steps=None, size=900):
     """Force-chain frames (render.py) for chosen load steps, as one tiled PNG per step."""
-    from .render import render_snapshot, write_png
+    from taichi_dem.pictures.render import render_snapshot, write_png
     r = runs[0]
     n = r.n_steps
     idx = _choose_steps(n, 4) if steps is None else [s for s in steps if s < n]

@@ -1,7 +1,7 @@
 """Offscreen force-chain frames (paper Fig. 3) and the live frame writer.
 
 The renderer is a vectorised numpy rasteriser (no Taichi, no display, no matplotlib).  For
-9000 discs / 18000 contacts at 1600x1600 on 2 CPU cores (``python -m taichi_dem.render``):
+9000 discs / 18000 contacts at 1600x1600 on 2 CPU cores (``python -m taichi_dem.pictures.render``):
 numpy ~90 ms/frame (+ ~60 ms PNG encode and atomic write), matplotlib Agg ~230 ms, PIL
 ImageDraw ~56 ms but with integer line widths only and no periodic images (it would need
 extra shifted draws).  numpy was kept: exact sub-pixel widths, periodic wrap for free, no
@@ -499,13 +499,13 @@ def make_animation(out_dir, fps: float = 10.0, max_frames: int = 400,
 
 # ----------------------------------------------------------------------------- benchmark
 def bench_packing(n: int = 9000, n_contacts: int = 18000, seed: int = 0, radius: float = 1e-6):
-    """Seeded dense packing for benchmarks: ``taichi_dem.packings.jammed_packing`` (about n
+    """Seeded dense packing for benchmarks: ``taichi_dem.analysis.packings.jammed_packing`` (about n
     discs), its contacts randomly subsampled to at most ``n_contacts``, log-normal forces (5 %
     tensile).  Returns ``(position, radius, box, pairs, normal_force, branch)``.
     """
     rng = np.random.default_rng(seed)
     try:
-        from .packings import jammed_packing
+        from taichi_dem.analysis.packings import jammed_packing
         # 3 % vacancies: ask for n / 0.97 sites to get about n discs
         pos, box, pr, _ = jammed_packing(int(round(n / 0.97)), seed=seed, radius=radius)
     except ImportError:  # pragma: no cover - packings is part of the package
@@ -613,6 +613,6 @@ def bench_render(json: bool = False, n: int = 9000, n_contacts: int = 18000, siz
     return results
 
 
-if __name__ == "__main__":  # python -m taichi_dem.render
+if __name__ == "__main__":  # python -m taichi_dem.pictures.render
     bench_render(json="--json" in sys.argv,
                  candidates=("numpy", "png", "matplotlib", "pil"))

@@ -2,7 +2,7 @@
 
 Contents: run metadata (config TOML, schema/package version, wall time, steps/s), a per-step
 table for each run (p, P*, e, z̄, c̄, ⟨b/a⟩ and the power-law vs exponential fit of
-P(v_c/v_g)), and every figure of :mod:`taichi_dem.figures` embedded as base64 PNG.  Cell
+P(v_c/v_g)), and every figure of :mod:`taichi_dem.pictures.figures` embedded as base64 PNG.  Cell
 columns and figures need the cells companion file (``taichi-dem cells RUN.h5``); without it the
 page says so and shows the rest.  The page is written atomically (temp file + os.replace).
 """
@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
-from . import __version__
-from .figures import FIGURES, RunData, cell_arrays, load_run, make_figures, size_fits
+from taichi_dem import __version__
+from taichi_dem.pictures.figures import FIGURES, RunData, cell_arrays, load_run, make_figures, size_fits
 
 _CSS = """body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em;color:#222}
 table{border-collapse:collapse;font-size:13px;margin:0.5em 0}

@@ -37,14 +37,14 @@ def dense_scene(n: int, radius: float, packing_fraction: float = 0.8, seed: int 
 
 
 def _bench_config(n: int, arch: str, threads: int, kernel: str):
-    from .config import Config
+    from taichi_dem.config import Config
 
     return Config().replace(system={"n": n}, backend={"arch": arch, "threads": threads,
                                                       "kernel": kernel})
 
 
 def _servo(sim):
-    from .controller import rate_cap
+    from taichi_dem.engine.controller import rate_cap
 
     p_ext = 0.32 * sim.model.pressure_scale
     sim.set_servo(p_ext, rate_cap(p_ext, sim.model.mass, sim.cfg.controller.max_inertial_number))
@@ -53,8 +53,8 @@ def _servo(sim):
 def relaxed_scene(n: int = 9000, relax: int = 20000, arch: str = "cpu", threads: int = 1):
     """The bench scene relaxed under the servo for ``relax`` steps: a Simulation (Taichi is
     initialised for ``arch`` and ``threads``)."""
-    from . import backend
-    from .simulation import Simulation
+    from taichi_dem.engine import backend
+    from taichi_dem.engine.simulation import Simulation
 
     cfg = _bench_config(n, arch, threads, "auto")
     backend.init(arch, threads, cfg.numerics.precision)
@@ -68,8 +68,8 @@ def relaxed_scene(n: int = 9000, relax: int = 20000, arch: str = "cpu", threads:
 def bench_engine(n: int = 9000, threads=(1, 2), steps: int = 2000, relax: int = 20000,
                  repeat: int = 3, arch: str = "cpu", kernels=("auto",)) -> list[dict]:
     """One measurement dict per (thread count, kernel) (see module docstring)."""
-    from . import backend
-    from .simulation import Simulation
+    from taichi_dem.engine import backend
+    from taichi_dem.engine.simulation import Simulation
 
     state = relaxed_scene(n, relax, arch, 1).state()
     results = []
@@ -134,13 +134,13 @@ def bench_command(args) -> int:
         rows += bench_engine(args.n, threads, args.steps, args.relax, arch=args.arch,
                              kernels=kernels)
     if what in ("cells", "all"):
-        from .bench_cells import bench_cells
+        from taichi_dem.tools.bench_cells import bench_cells
         rows += [{"what": "cells", **r} for r in bench_cells(json=False)]
     if what in ("render", "all"):
-        from .render import bench_render
+        from taichi_dem.pictures.render import bench_render
         rows += [{"what": "render", **r} for r in bench_render(json=False)]
     if what == "lammps":
-        from .bench_lammps import bench_lammps
+        from taichi_dem.tools.bench_lammps import bench_lammps
         rows += bench_lammps(args.n, ranks=threads, steps=args.steps, relax=args.relax)
     _print(rows, args.json)
     return 0

@@ -36,8 +36,8 @@ _LOOP = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps w
 def write_inputs(folder, state: dict, md, steps: int, warmup: int) -> str:
     """Write ``scene.data``, ``dlvo.table`` and ``in.bench`` into ``folder``; returns the input
     file name. ``state``: position (N, 2) m, velocity (N, 2) m/s, angular_velocity (N,) rad/s,
-    box (2,) m; ``md``: the :class:`~taichi_dem.model.Model`."""
-    from .forces import dlvo_force_np
+    box (2,) m; ``md``: the :class:`~taichi_dem.engine.model.Model`."""
+    from taichi_dem.engine.forces import dlvo_force_np
 
     x, v, w, box = (np.asarray(state[k], float).tolist() for k in ("position", "velocity",
                                                                      "angular_velocity", "box"))
@@ -117,7 +117,7 @@ def bench_lammps(n: int = 9000, ranks=(1, 2), steps: int = 2000, warmup: int = 2
     if lmp is None:
         raise RuntimeError("LAMMPS not found: install it (Debian: apt-get install lammps) so "
                            "that `lmp` is on the PATH")
-    from .bench import relaxed_scene
+    from taichi_dem.tools.bench import relaxed_scene
 
     sim = relaxed_scene(n, relax)
     state = sim.state(history=False)

@@ -181,7 +181,7 @@ TAIL_XMIN = 2.0
 
 
 def cell_statistics(result, min_tail: int = 20, xmin: float | None = TAIL_XMIN) -> dict:
-    """Per-snapshot statistics of a :class:`taichi_dem.cells.CellResult` (needs its radius).
+    """Per-snapshot statistics of a :class:`taichi_dem.analysis.cells.CellResult` (needs its radius).
 
     Cells enclosing a floating cluster are excluded from the fits (their area includes the
     cluster). Returns plain floats: aspect_ratio_mean, aspect_ratio_mean_c5 (cells with c >= 5),

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import config as config_mod
-from .controller import pressure_program, rate_cap
-from .model import build_model
+from taichi_dem import config as config_mod
+from taichi_dem.engine.controller import pressure_program, rate_cap
+from taichi_dem.engine.model import build_model
 
 CONTROLLER_NAMES = ["load_step", "steps_in_load", "rate_x", "rate_y", "calm", "wall_s"]
 RUN_FILE = "run.h5"
@@ -32,7 +32,7 @@ RUN_FILE = "run.h5"
 
 def _z_stats(pairs: np.ndarray, n: int) -> tuple[float, float, float]:
     """(z over all discs, z of the pruned graph, rattler fraction)."""
-    from .cells import prune
+    from taichi_dem.analysis.cells import prune
 
     z_all = 2.0 * len(pairs) / n
     if len(pairs) == 0:
@@ -78,7 +78,7 @@ class Oedometer:
 
     def __init__(self, cfg: config_mod.Config, out_dir, mode: str = "new", quiet: bool = False,
                  render: bool = True, config_toml: str | None = None):
-        from .snapshot import RunReader, check_output_path
+        from taichi_dem.storage.runfile import RunReader, check_output_path
 
         self.out = Path(out_dir)
         self.run_path = self.out / RUN_FILE
@@ -105,23 +105,23 @@ class Oedometer:
 
     # ------------------------------------------------------------------ set-up
     def _initial_state(self):
-        from .initial import random_loose, thermal_velocities
+        from taichi_dem.protocol.initial import random_loose, thermal_velocities
 
         s = self.cfg.system
         pos, box = random_loose(s.n, self.cfg.physics.radius, s.packing_fraction, s.aspect, s.seed)
         return dict(position=pos, box=box, velocity=thermal_velocities(s.n, s.initial_speed, s.seed))
 
     def _start(self):
-        from . import backend
-        from .render import FrameWriter
-        from .simulation import Simulation
-        from .snapshot import RunWriter
+        from taichi_dem.engine import backend
+        from taichi_dem.pictures.render import FrameWriter
+        from taichi_dem.engine.simulation import Simulation
+        from taichi_dem.storage.runfile import RunWriter
 
         backend.init_from_config(self.cfg)
         self.out.mkdir(parents=True, exist_ok=True)
         self.progress = Progress(self.out / "log.txt", self.quiet)
         if self.resume_from is None:
-            from .model import estimate_run
+            from taichi_dem.engine.model import estimate_run
             # whole-program speed of the serial kernel measured here: 23 M particle-steps/s
             # (N = 9000 paper cases) to 28 M (N = 900 study defaults)
             self.progress.event(estimate_run(self.cfg, particle_steps_per_s=2.5e7)["message"])
@@ -161,7 +161,7 @@ class Oedometer:
 
     # ------------------------------------------------------------------ snapshots
     def _snapshot(self, kind: str):
-        from .snapshot import Snapshot
+        from taichi_dem.storage.runfile import Snapshot
 
         sim = self.sim
         st = sim.state()
@@ -229,7 +229,7 @@ class Oedometer:
 
     def run(self) -> list[dict]:
         """Run (or finish) the whole program; returns the load-step rows."""
-        from .simulation import SimulationError
+        from taichi_dem.engine.simulation import SimulationError
 
         self._start()
         sim, out, ld = self.sim, self.cfg.output, self.cfg.loading
@@ -301,10 +301,10 @@ def post_process(out_dir, quiet: bool = False) -> None:
     import contextlib
     import io
 
-    from .cellfile import cells_command
-    from .figures import make_figures
-    from .render import make_animation
-    from .report import report_command
+    from taichi_dem.storage.cellfile import cells_command
+    from taichi_dem.pictures.figures import make_figures
+    from taichi_dem.pictures.render import make_animation
+    from taichi_dem.pictures.report import report_command
 
     out = Path(out_dir)
     run = str(out / RUN_FILE)
@@ -319,7 +319,7 @@ def post_process(out_dir, quiet: bool = False) -> None:
 
 def run_command(args) -> int:
     """``taichi-dem run CONFIG --out DIR [--resume | --overwrite] [--quiet] [--no-render]``."""
-    from .simulation import SimulationError
+    from taichi_dem.engine.simulation import SimulationError
 
     if args.resume and args.overwrite:
         raise ValueError("--resume and --overwrite exclude each other")
