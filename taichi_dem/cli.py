@@ -56,6 +56,22 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _summary(path: str, as_json: bool) -> int:
+    """``taichi-dem summary RUN.h5 [--json]``: the load-step table (works on a live run)."""
+    from taichi_dem.protocol.table import summary_json, summary_text
+    from taichi_dem.storage.reader import RunReader
+
+    with RunReader(path) as run:
+        table = run.load_steps()
+        head = f"{path}: {run.n_particles} discs, {run.n_snapshots} snapshots, {run.n_load_steps} load steps"
+    if as_json:
+        for line in summary_json(table):
+            print(line)
+    else:
+        print(summary_text(table, head), end="")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -66,8 +82,7 @@ def main(argv: list[str] | None = None) -> int:
             from taichi_dem.tools.bench import bench_command
             return bench_command(args)
         if args.command == "summary":
-            from taichi_dem.storage.runfile import summary_command
-            return summary_command(args.run_file, as_json=args.json)
+            return _summary(args.run_file, args.json)
         if args.command == "cells":
             from taichi_dem.storage.cellfile import cells_command
             return cells_command(args.run_file, as_json=args.json, out=args.out)

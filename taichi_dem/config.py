@@ -1,6 +1,6 @@
 """Scene configuration: one TOML file per scene, loaded into frozen dataclasses (SI units).
 
-Defaults are the paper's Tables 1 and 2 (see ``shared/notes/physics.md`` §1). Every value is
+Defaults are the paper's Tables 1 and 2 (docs/physics.md §1). Every value is
 validated on load; a bad key, type or range raises :class:`ConfigError` naming the key, the value
 and what is allowed, before any Taichi kernel is compiled.
 """

@@ -14,10 +14,17 @@ import time
 
 import numpy as np
 
-from taichi_dem.storage.runfile import LOAD_STEP_COLUMNS, RunReader, RunWriter, Snapshot
+from taichi_dem.state import Contacts, State
+from taichi_dem.storage.reader import RunReader
+from taichi_dem.storage.snapshot import Snapshot
+from taichi_dem.storage.writer import RunWriter
 
 N = 7
 NAMES = ["p_target", "strain_rate"]
+# the writer stores whatever columns it is handed; "index" and "snapshot" are required
+COLUMNS = {"index": ("i8", "1"), "p_ext": ("f8", "N/m"), "p": ("f8", "N/m"),
+           "equilibrated": ("i8", "bool"), "steps": ("i8", "1"), "snapshot": ("i8", "1"),
+           "mu": ("f8", "1")}
 CONFIG = {"physics": {"radius": 1.0e-6, "mu": 0.3}, "system": {"n": N}}
 TOML = "[physics]\nradius = 1.0e-6\nmu = 0.3\n\n[system]\nn = 7\n"
 
@@ -30,39 +37,39 @@ def make_snapshot(k: int) -> Snapshot:
     pairs = np.stack([i, i + 1 + (k % 3)], axis=1)
     h = (k + 1) % 3
     hp = np.stack([np.arange(h), np.arange(h) + 2], axis=1)
-    return Snapshot(
-        step=100 * k, time=1e-3 * k, load_step=k // 2 if k % 2 else -1,
-        kind="load_step" if k % 2 else "periodic", box=[1.0 + k, 2.0],
-        position=rng.random((N, 2)), velocity=rng.random((N, 2)), angular_velocity=rng.random(N),
-        contact_pairs=pairs, contact_normal_force=rng.random(m) - 0.5,
-        contact_tangential_force=rng.random(m) - 0.5, contact_branch=rng.random((m, 2)),
-        history_pairs=hp, history_displacement=rng.random((h, 2)),
-        controller={"p_target": float(k), "strain_rate": -0.5 * k},
-    )
+    state = State(position=rng.random((N, 2)), velocity=rng.random((N, 2)),
+                  angular_velocity=rng.random(N), box=[1.0 + k, 2.0], rate=[-1e3 * k, 2e3],
+                  step=100 * k, time=1e-3 * k, history_pairs=hp,
+                  history_displacement=rng.random((h, 2)))
+    contacts = Contacts(pairs=pairs, normal_force=rng.random(m) - 0.5,
+                        tangential_force=rng.random(m) - 0.5, branch=rng.random((m, 2)))
+    return Snapshot(state=state, contacts=contacts, kind="load_step" if k % 2 else "periodic",
+                    load_step=k // 2 if k % 2 else -1,
+                    controller={"p_target": float(k), "strain_rate": -0.5 * k})
 
 
 def load_row(i: int, snapshot: int) -> dict:
-    row = {c: float(i) + 0.5 for c in LOAD_STEP_COLUMNS}
+    row = {c: float(i) + 0.5 for c in COLUMNS}
     row.update(index=i, equilibrated=i % 2, steps=1000 + i, snapshot=snapshot)
     return row
 
 
 def same(a: Snapshot, b: Snapshot) -> bool:
-    for f in ("step", "time", "load_step", "kind", "controller"):
-        if getattr(a, f) != getattr(b, f):
-            return False
-    for f in ("box", "position", "velocity", "angular_velocity", "contact_pairs",
-              "contact_normal_force", "contact_tangential_force", "contact_branch",
-              "history_pairs", "history_displacement"):
-        x, y = getattr(a, f), getattr(b, f)
-        if x.shape != y.shape or not np.array_equal(x, y):
-            return False
-    return True
+    if (a.kind, a.load_step, a.controller) != (b.kind, b.load_step, b.controller):
+        return False
+    if (a.state.step, a.state.time) != (b.state.step, b.state.time):
+        return False
+    arrays = [(getattr(a.state, f), getattr(b.state, f)) for f in
+              ("box", "rate", "position", "velocity", "angular_velocity", "history_pairs",
+               "history_displacement")]
+    arrays += [(getattr(a.contacts, f), getattr(b.contacts, f)) for f in
+               ("pairs", "normal_force", "tangential_force", "branch")]
+    return all(x.shape == y.shape and np.array_equal(x, y) for x, y in arrays)
 
 
 def write(path: str, n_frames: int, sleep_s: float, mode: str = "new", start: int = 0,
           progress: bool = False) -> None:
-    with RunWriter(path, CONFIG, TOML, N, NAMES, mode=mode) as w:
+    with RunWriter(path, CONFIG, TOML, N, NAMES, COLUMNS, mode=mode) as w:
         for k in range(start, start + n_frames):
             w.write_snapshot(make_snapshot(k))
             if k % 2:
@@ -104,7 +111,7 @@ def read(path: str, n_frames: int, timeout_s: float) -> None:
 
 
 def killme(path: str, n_frames: int) -> None:
-    w = RunWriter(path, CONFIG, TOML, N, NAMES)
+    w = RunWriter(path, CONFIG, TOML, N, NAMES, COLUMNS)
     for k in range(n_frames):
         w.write_snapshot(make_snapshot(k))
         if k % 2:
@@ -114,7 +121,7 @@ def killme(path: str, n_frames: int) -> None:
     s = w._snaps
     w._append(s["contact_pairs"], w._nm, np.array([[0, 1], [1, 2], [2, 3]]))
     w._append(s["contact_normal_force"], w._nm, np.ones(3))
-    w._append(s["position"], w._nf, snap.position[None])
+    w._append(s["position"], w._nf, snap.state.position[None])
     # and a load-step row interrupted half-way (no "index")
     w._append(w._loads["p"], w._ns, np.array([9.0]))
     w._f.flush()

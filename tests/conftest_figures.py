@@ -14,10 +14,12 @@ import os
 import numpy as np
 
 from taichi_dem.analysis.packings import jammed_packing
-from taichi_dem.storage.runfile import LOAD_STEP_COLUMNS, RunWriter, Snapshot
+from taichi_dem.protocol.table import CONTROLLER_NAMES, LOAD_STEP_COLUMNS
+from taichi_dem.state import Contacts, ControllerState, State
+from taichi_dem.storage.snapshot import Snapshot
+from taichi_dem.storage.writer import RunWriter
 
 RADIUS = 1.0e-6
-NAMES = ["p_target"]
 
 
 def make_run_file(path, mu: float = 0.5, n_steps: int = 4, n: int = 300, seed: int = 0,
@@ -28,7 +30,7 @@ def make_run_file(path, mu: float = 0.5, n_steps: int = 4, n: int = 300, seed: i
     config = {"physics": {"radius": RADIUS, "mu": mu}, "system": {"n": n_disc}}
     toml = f"[physics]\nradius = {RADIUS}\nmu = {mu}\n\n[system]\nn = {n_disc}\n"
     rng = np.random.default_rng(seed + 1)
-    with RunWriter(path, config, toml, n_disc, NAMES) as w:
+    with RunWriter(path, config, toml, n_disc, CONTROLLER_NAMES, LOAD_STEP_COLUMNS) as w:
         for i in range(n_steps):
             f = 1.0 - 0.004 * i
             box = box0 * f
@@ -39,14 +41,11 @@ def make_run_file(path, mu: float = 0.5, n_steps: int = 4, n: int = 300, seed: i
             br = d - box * np.round(d / box)
             m = len(pr)
             p_ext = 1e-3 * 2.0 ** i
-            k = w.write_snapshot(Snapshot(
-                step=1000 * (i + 1), time=1e-6 * (i + 1), load_step=i, kind="load_step",
-                box=box, position=x, velocity=np.zeros((n_disc, 2)),
-                angular_velocity=np.zeros(n_disc), contact_pairs=pr,
-                contact_normal_force=rng.lognormal(np.log(1e-9 * (i + 1)), 0.7, m),
-                contact_tangential_force=np.zeros(m), contact_branch=br,
-                history_pairs=np.zeros((0, 2), int), history_displacement=np.zeros((0, 2)),
-                controller={"p_target": p_ext}))
+            state = State(x, np.zeros((n_disc, 2)), np.zeros(n_disc), box, np.zeros(2),
+                          step=1000 * (i + 1), time=1e-6 * (i + 1))
+            contacts = Contacts(pr, rng.lognormal(np.log(1e-9 * (i + 1)), 0.7, m), np.zeros(m), br)
+            k = w.write_snapshot(Snapshot(state, contacts, kind="load_step", load_step=i,
+                                          controller=ControllerState(load_step=i).as_dict()))
             z = 2 * m / n_disc
             row = {c: 0 for c in LOAD_STEP_COLUMNS}
             row.update(index=i, p_ext=p_ext, P_star=p_ext * 2 * RADIUS / 1e-9,
@@ -72,12 +71,12 @@ def write_cells(path) -> None:
 def cells_from_run(path) -> list[dict]:
     """Per-step cell dicts computed directly with taichi_dem.analysis.cells (fallback for load_cells)."""
     from taichi_dem.analysis.cells import find_cells
-    from taichi_dem.storage.runfile import RunReader
+    from taichi_dem.storage.reader import RunReader
     out = []
     with RunReader(path) as run:
         for i in range(len(run.load_steps()["index"])):
             s = run.load_step_snapshot(i)
-            res = find_cells(s.position, s.box, s.contact_pairs, radius=run.radius)
+            res = find_cells(s.state.position, s.state.box, s.contacts.pairs, radius=run.radius)
             d = {k: getattr(res, k) for k in ("order", "area", "centroid", "second_moment",
                                                 "aspect_ratio", "orientation", "members",
                                                 "member_offsets")}

@@ -10,27 +10,28 @@ from taichi_dem.analysis import packings as P
 from taichi_dem.storage.cellfile import MissingDataError, cells_command, cells_path, load_cells
 from taichi_dem.analysis.cells import find_cells
 
-snapshot = pytest.importorskip("taichi_dem.storage.runfile")
+from taichi_dem.protocol.table import LOAD_STEP_COLUMNS
+from taichi_dem.state import Contacts, State
+from taichi_dem.storage.snapshot import Snapshot
+from taichi_dem.storage.writer import RunWriter
 
 
 def _snap(x, box, pairs, k):
     m, n = len(pairs), len(x)
-    return snapshot.Snapshot(step=k, time=0.1 * k, load_step=k, kind="load_step", box=box,
-                             position=x, velocity=np.zeros((n, 2)), angular_velocity=np.zeros(n),
-                             contact_pairs=pairs, contact_normal_force=np.zeros(m),
-                             contact_tangential_force=np.zeros(m), contact_branch=np.zeros((m, 2)),
-                             history_pairs=np.zeros((0, 2), int), history_displacement=np.zeros((0, 2)))
+    state = State(x, np.zeros((n, 2)), np.zeros(n), box, np.zeros(2), step=k, time=0.1 * k)
+    return Snapshot(state, Contacts(pairs, np.zeros(m), np.zeros(m), np.zeros((m, 2))),
+                    kind="load_step", load_step=k)
 
 
 def _row(i, snap):
-    row = {c: 0.0 for c in snapshot.LOAD_STEP_COLUMNS}
+    row = {c: 0.0 for c in LOAD_STEP_COLUMNS}
     row.update(index=i, snapshot=snap, p_ext=10.0 * (i + 1), equilibrated=1, steps=10)
     return row
 
 
 def _write_run(path, packings, finish=True):
     n = len(packings[0][0])
-    w = snapshot.RunWriter(path, {"physics": {"radius": 1.0}}, "", n, [])
+    w = RunWriter(path, {"physics": {"radius": 1.0}}, "", n, [], LOAD_STEP_COLUMNS)
     for k, (x, box, pairs, _) in enumerate(packings):
         w.write_snapshot(_snap(x, box, pairs, k))
         w.write_load_step(_row(k, k))

@@ -31,7 +31,7 @@ from taichi_dem import config as config_mod
 from taichi_dem.engine.controller import pressure_program, rate_cap
 from taichi_dem.engine.model import build_model
 from taichi_dem.protocol.oedometer import Oedometer
-from taichi_dem.storage.runfile import RunReader
+from taichi_dem.storage.reader import RunReader
 
 HERE = Path(__file__).parent
 WORKER = HERE / "_protocol_worker.py"
@@ -139,10 +139,11 @@ def _fresh_sim(cfg, snap):
     """A new Simulation holding a stored snapshot (with tangential history and box rate)."""
     from taichi_dem.engine.simulation import Simulation
 
-    sim = Simulation(cfg, snap.position, snap.box, snap.velocity, snap.angular_velocity)
-    sim.set_state(snap.position, snap.box, snap.velocity, snap.angular_velocity,
-                  history=(snap.history_pairs, snap.history_displacement), step=snap.step,
-                  time=snap.time, rate=(snap.controller["rate_x"], snap.controller["rate_y"]))
+    st = snap.state
+    sim = Simulation(cfg, st.position, st.box, st.velocity, st.angular_velocity)
+    sim.set_state(st.position, st.box, st.velocity, st.angular_velocity,
+                  history=(st.history_pairs, st.history_displacement), step=st.step,
+                  time=st.time, rate=st.rate)
     _KEEP.append(sim)
     return sim
 
@@ -194,7 +195,7 @@ def test_detector_rejects_a_moving_state(scenes, reference):
     rng = np.random.default_rng(0)
     # kinetic energy per disc ~ 1e4 kinetic_tol E: far above the criterion, far below blow-up
     v = np.sqrt(2 * 1e4 * ld.kinetic_tol * model.energy_scale / model.mass)
-    snap.velocity = rng.normal(0, v / np.sqrt(2), snap.velocity.shape)
+    snap.state.velocity = rng.normal(0, v / np.sqrt(2), snap.state.velocity.shape)
     sim = _fresh_sim(cfg, snap)
     sim.set_servo(pe, rate_cap(pe, model.mass, cfg.controller.max_inertial_number))
     moving = 0
@@ -208,7 +209,7 @@ def test_detector_rejects_a_moving_state(scenes, reference):
     assert sim.run(ld.window, stop_when_calm=True) == ld.window
 
     # a sample at rest far from p_ext (servo to 10 p_ext): never calm within two windows
-    snap.velocity = np.zeros_like(snap.velocity)
+    snap.state.velocity = np.zeros_like(snap.state.velocity)
     sim = _fresh_sim(cfg, snap)
     sim.set_servo(10 * pe, rate_cap(10 * pe, model.mass, cfg.controller.max_inertial_number))
     assert sim.run(2 * ld.window, stop_when_calm=True) == 2 * ld.window
@@ -256,14 +257,14 @@ def test_load_step_table_matches_its_snapshot(name, scenes, reference):
             snap = r.load_step_snapshot(i)
             assert snap.kind == "load_step" and snap.load_step == i
             assert r.snapshot(int(t["snapshot"][i])).step == snap.step
-            n = snap.position.shape[0]
+            n = snap.state.position.shape[0]
             solid = n * np.pi * R**2
-            assert t["e"][i] == pytest.approx((snap.box[0] * snap.box[1] - solid) / solid, rel=1e-12)
+            assert t["e"][i] == pytest.approx((snap.state.box[0] * snap.state.box[1] - solid) / solid, rel=1e-12)
             # contacts: the stored branch vectors are the minimum-image ones, all touching
-            pairs = snap.contact_pairs
-            d = snap.position[pairs[:, 1]] - snap.position[pairs[:, 0]]
-            d -= snap.box * np.round(d / snap.box)
-            assert np.allclose(d, snap.contact_branch, rtol=0, atol=1e-12 * R)
+            pairs = snap.contacts.pairs
+            d = snap.state.position[pairs[:, 1]] - snap.state.position[pairs[:, 0]]
+            d -= snap.state.box * np.round(d / snap.state.box)
+            assert np.allclose(d, snap.contacts.branch, rtol=0, atol=1e-12 * R)
             dist = np.sqrt((d * d).sum(1))
             assert np.all(dist < 2 * R)
             assert t["z"][i] == pytest.approx(2 * len(pairs) / n, rel=1e-12)
@@ -272,9 +273,9 @@ def test_load_step_table_matches_its_snapshot(name, scenes, reference):
             assert t["rattler_fraction"][i] == pytest.approx(1 - n_alive / n, abs=1e-12)
             assert t["z_without_rattlers"][i] == pytest.approx(2 * keep.sum() / n_alive, rel=1e-12)
             assert t["max_overlap_over_R"][i] == pytest.approx((2 * R - dist.min()) / R, rel=1e-9)
-            ke = 0.5 * model.mass * (snap.velocity**2).sum()
+            ke = 0.5 * model.mass * (snap.state.velocity**2).sum()
             if model.rotation:
-                ke += 0.5 * model.inertia * (snap.angular_velocity**2).sum()
+                ke += 0.5 * model.inertia * (snap.state.angular_velocity**2).sum()
             assert t["kinetic_energy"][i] == pytest.approx(ke, rel=1e-9)
             # stress: a fresh Simulation from the snapshot (includes non-touching DLVO pairs)
             p = t["p"][i]
@@ -285,10 +286,10 @@ def test_load_step_table_matches_its_snapshot(name, scenes, reference):
             if not cfg.physics.dlvo:  # all force is in the stored contacts: numpy sum
                 nrm = d / dist[:, None]
                 tan = np.stack([-nrm[:, 1], nrm[:, 0]], 1)
-                f_i = -snap.contact_normal_force[:, None] * nrm + snap.contact_tangential_force[:, None] * tan
+                f_i = -snap.contacts.normal_force[:, None] * nrm + snap.contacts.tangential_force[:, None] * tan
                 s = -np.einsum("ka,kb->ab", f_i, d) + model.mass * np.einsum(
-                    "ka,kb->ab", snap.velocity, snap.velocity)
-                s /= snap.box[0] * snap.box[1]
+                    "ka,kb->ab", snap.state.velocity, snap.state.velocity)
+                s /= snap.state.box[0] * snap.state.box[1]
                 assert abs(t["sxx"][i] - s[0, 0]) <= 1e-4 * p
                 assert abs(t["syy"][i] - s[1, 1]) <= 1e-4 * p
                 # the tensor of the snapshot contacts is symmetric only in equilibrium
@@ -307,11 +308,11 @@ def test_reader_process_reads_while_a_run_writes(scenes, tmp_path):
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     reads = []
     read_snap = [sys.executable, "-c",
-                 "import sys; from taichi_dem.storage.runfile import RunReader\n"
+                 "import sys; from taichi_dem.storage.reader import RunReader\n"
                  "with RunReader(sys.argv[1]) as r:\n"
                  "    k = r.n_snapshots; r.load_steps()\n"
                  "    s = r.snapshot(-1) if k else None\n"
-                 "    print(k, s.step if k else 0, s.position.shape[0] if k else 0)",
+                 "    print(k, s.step if k else 0, s.state.position.shape[0] if k else 0)",
                  str(run_file)]
     try:
         deadline = time.monotonic() + 120
@@ -381,9 +382,11 @@ def test_kill_resume_bitwise(case, scenes, reference, tmp_path, capsys):
         for j in range(a.n_snapshots):
             sa, sb = a.snapshot(j), b.snapshot(j)
             assert (sa.step, sa.kind, sa.load_step) == (sb.step, sb.kind, sb.load_step)
-            for f in ("box", "position", "velocity", "angular_velocity", "contact_pairs",
-                      "contact_normal_force", "history_pairs", "history_displacement"):
-                assert np.array_equal(getattr(sa, f), getattr(sb, f)), (j, f)
+            for f in ("box", "rate", "position", "velocity", "angular_velocity", "history_pairs",
+                      "history_displacement"):
+                assert np.array_equal(getattr(sa.state, f), getattr(sb.state, f)), (j, f)
+            for f in ("pairs", "normal_force"):
+                assert np.array_equal(getattr(sa.contacts, f), getattr(sb.contacts, f)), (j, f)
         assert "resumed from snapshot" in (out / "log.txt").read_text()
 
 

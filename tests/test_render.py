@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import os
 import threading
-from types import SimpleNamespace
 
 import imageio.v3 as iio
 import numpy as np
 import pytest
 
 from taichi_dem.pictures import render as R
+from taichi_dem.state import Contacts, State
+from taichi_dem.storage.snapshot import Snapshot
 
 RED = np.array(R.FORCE_COMPRESSIVE)
 DISC = np.array(R.DISC_FILL)
@@ -143,8 +144,9 @@ def test_write_png_is_atomic(tmp_path, monkeypatch):
 
 def _snap(n=40, seed=0):
     pos, r, box, pr, fn, br = R.bench_packing(n=n, n_contacts=2 * n, seed=seed, radius=1.0)
-    return SimpleNamespace(position=pos, box=box, contact_pairs=pr, contact_normal_force=fn,
-                           contact_branch=br), r
+    n = len(pos)
+    state = State(pos, np.zeros((n, 2)), np.zeros(n), box, np.zeros(2))
+    return Snapshot(state, Contacts(pr, fn, np.zeros(len(pr)), br)), r
 
 
 def test_frame_writer_files_and_latest(tmp_path, monkeypatch):

@@ -1,4 +1,4 @@
-"""Run file (taichi_dem/snapshot.py): round trips, live SWMR reading, kill -9 + resume, errors."""
+"""Run file (taichi_dem/storage): round trips, live SWMR reading, kill -9 + resume, errors."""
 
 from __future__ import annotations
 
@@ -13,9 +13,12 @@ import h5py
 import numpy as np
 import pytest
 
-from taichi_dem.storage import runfile as S
-from taichi_dem.storage.runfile import (LOAD_STEP_COLUMNS, SCHEMA_VERSION, RunFileError, RunReader,
-                                 RunWriter, Snapshot, check_output_path, summary_command)
+from taichi_dem import cli
+from taichi_dem.state import Contacts, State
+from taichi_dem.storage.reader import RunReader
+from taichi_dem.storage.schema import SCHEMA_VERSION, RunFileError
+from taichi_dem.storage.snapshot import Snapshot
+from taichi_dem.storage.writer import RunWriter, check_output_path
 
 sys.path.insert(0, str(Path(__file__).parent))
 import _snapshot_worker as W  # noqa: E402
@@ -32,7 +35,7 @@ def _write(path, n_frames, mode="new", start=0):
 
 def test_round_trip_snapshots_and_load_steps(tmp_path):
     p = tmp_path / "run.h5"
-    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES) as w:
+    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, W.COLUMNS) as w:
         for k in range(6):
             assert w.write_snapshot(W.make_snapshot(k)) == k
             if k % 2:
@@ -47,12 +50,12 @@ def test_round_trip_snapshots_and_load_steps(tmp_path):
             s = run.snapshot(k)
             assert W.same(s, W.make_snapshot(k)), k
             counts.append(s.n_contacts)
-            assert s.contact_pairs.dtype == np.int64 and s.contact_pairs.shape == (s.n_contacts, 2)
+            assert s.contacts.pairs.dtype == np.int64 and s.contacts.pairs.shape == (s.n_contacts, 2)
         assert 0 in counts and max(counts) == 3  # zero-contact frames included
         assert W.same(run.snapshot(-1), W.make_snapshot(5))
         assert W.same(run.last_snapshot(), W.make_snapshot(5))
         ls = run.load_steps()
-        assert set(ls) == set(LOAD_STEP_COLUMNS)
+        assert set(ls) == set(W.COLUMNS)
         assert list(ls["index"]) == [0, 1, 2]
         assert list(ls["snapshot"]) == [1, 3, 5]
         assert ls["equilibrated"].dtype.kind == "i" and list(ls["equilibrated"]) == [0, 1, 0]
@@ -80,23 +83,23 @@ def test_schema_layout(tmp_path):
         assert list(s["controller"].attrs["names"]) == W.NAMES and s["controller"].shape == (3, 2)
         assert s["contact_pairs"].shape == (int(s["contact_count"][:].sum()), 2)
         assert list(s["contact_start"][:]) == [0, 0, 1]
-        for c in LOAD_STEP_COLUMNS:
+        for c in W.COLUMNS:
             assert f["load_steps"][c].maxshape == (None,) and "units" in f["load_steps"][c].attrs
 
 
 def test_empty_run_and_no_controller(tmp_path):
     p = tmp_path / "run.h5"
-    with RunWriter(p, {"physics": {"radius": 2.0}}, "", 3, []):
+    with RunWriter(p, {"physics": {"radius": 2.0}}, "", 3, [], W.COLUMNS):
         pass
     with RunReader(p) as run:
         assert run.n_snapshots == 0 and run.last_snapshot() is None
         assert all(v.shape == (0,) for v in run.load_steps().values())
-    with RunWriter(p, {}, "", 3, [], mode="resume") as w:
+    with RunWriter(p, {}, "", 3, [], W.COLUMNS, mode="resume") as w:
         z = np.zeros((3, 2))
-        w.write_snapshot(Snapshot(0, 0.0, -1, "periodic", [1, 1], z, z, np.zeros(3), [], [], [], [], [], []))
+        w.write_snapshot(Snapshot(State(z, z, np.zeros(3), [1, 1], [0, 0]), Contacts([], [], [], [])))
     with RunReader(p) as run:
         s = run.snapshot(0)
-        assert s.controller == {} and s.contact_pairs.shape == (0, 2) and s.history_displacement.shape == (0, 2)
+        assert s.controller == {} and s.contacts.pairs.shape == (0, 2) and s.state.history_displacement.shape == (0, 2)
 
 
 def test_config_round_trip(tmp_path):
@@ -110,7 +113,7 @@ def test_config_round_trip(tmp_path):
     }
     toml_text = '# a comment\n[physics]\nradius = 5.0e-7  # m\n\n[program]\nP_star = [0.02, 0.04]\n'
     p = tmp_path / "run.h5"
-    with RunWriter(p, cfg, toml_text, 2, ["x"]):
+    with RunWriter(p, cfg, toml_text, 2, ["x"], W.COLUMNS):
         pass
     with RunReader(p) as run:
         assert run.config == cfg
@@ -123,7 +126,7 @@ def test_config_round_trip(tmp_path):
         assert a["physics.dlvo.A"] == 1e-20
         np.testing.assert_allclose(a["program.P_star"], [0.02, 0.04, 0.08])
     with pytest.raises(ValueError, match="a.b"):
-        RunWriter(tmp_path / "bad.h5", {"x": {"a.b": 1}}, "", 2, [])
+        RunWriter(tmp_path / "bad.h5", {"x": {"a.b": 1}}, "", 2, [], W.COLUMNS)
 
 
 # ------------------------------------------------------------------------------ live + crash
@@ -165,7 +168,7 @@ def test_kill9_then_resume(tmp_path):
     stale = tmp_path / ".run.h5.abc.recover.tmp"  # as left by a writer killed while recovering
     stale.write_bytes(b"partial")
     os.utime(stale, (1e9, 1e9))
-    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume") as w:
+    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, W.COLUMNS, mode="resume") as w:
         assert w.n_snapshots == 5 and w.n_load_steps == 2
         for k in range(5, 8):
             assert w.write_snapshot(W.make_snapshot(k)) == k
@@ -176,7 +179,7 @@ def test_kill9_then_resume(tmp_path):
         assert s["step"].shape == (8,)
         assert s["contact_pairs"].shape[0] == s["contact_start"][-1] + s["contact_count"][-1]
         assert s["history_pairs"].shape[0] == s["history_start"][-1] + s["history_count"][-1]
-        assert all(f["load_steps"][c].shape == (4,) for c in LOAD_STEP_COLUMNS)
+        assert all(f["load_steps"][c].shape == (4,) for c in W.COLUMNS)
     with RunReader(p) as run:
         assert run.n_snapshots == 8
         for k in range(8):
@@ -203,12 +206,12 @@ def test_existing_file_new_mode(tmp_path):
     p = tmp_path / "run.h5"
     _write(p, 1)
     with pytest.raises(FileExistsError, match=r"--resume.*--overwrite") as e:
-        RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES)
+        RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, W.COLUMNS)
     assert str(p) in str(e.value)
     with pytest.raises(FileExistsError):
         check_output_path(p, "new")
     # overwrite replaces it
-    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="overwrite"):
+    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, W.COLUMNS, mode="overwrite"):
         pass
     with RunReader(p) as run:
         assert run.n_snapshots == 0
@@ -222,7 +225,7 @@ def test_unwritable_directory(tmp_path):
             check_output_path(blocker / "out" / "run.h5", mode)
         assert str(blocker / "out" / "run.h5") in str(e.value)
     with pytest.raises(PermissionError):
-        RunWriter(blocker / "run.h5", {}, "", 1, [])
+        RunWriter(blocker / "run.h5", {}, "", 1, [], W.COLUMNS)
     # and a missing directory is created
     assert check_output_path(tmp_path / "a" / "b" / "run.h5", "new").parent.is_dir()
 
@@ -232,7 +235,7 @@ def test_resume_missing_file(tmp_path):
     with pytest.raises(FileNotFoundError, match="run.h5"):
         check_output_path(p, "resume")
     with pytest.raises(FileNotFoundError):
-        RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume")
+        RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, W.COLUMNS, mode="resume")
     with pytest.raises(FileNotFoundError):
         RunReader(p)
 
@@ -253,7 +256,7 @@ def test_corrupt_files(tmp_path):
         with pytest.raises(RunFileError, match=bad.name):
             check_output_path(bad, "resume")
         with pytest.raises(RunFileError):
-            RunWriter(bad, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume")
+            RunWriter(bad, W.CONFIG, W.TOML, W.N, W.NAMES, W.COLUMNS, mode="resume")
     assert issubclass(RunFileError, ValueError)
 
 
@@ -262,50 +265,83 @@ def test_wrong_version(tmp_path):
     _write(p, 1)
     with h5py.File(p, "r+") as f:
         f.attrs["version"] = SCHEMA_VERSION + 1
-    with pytest.raises(RunFileError, match=r"version 2.*version 1"):
+    with pytest.raises(RunFileError, match=rf"version {SCHEMA_VERSION + 1}.*version {SCHEMA_VERSION}"):
         RunReader(p)
     with pytest.raises(RunFileError, match="version"):
-        RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume")
+        RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, W.COLUMNS, mode="resume")
 
 
 def test_resume_mismatch(tmp_path):
     p = tmp_path / "run.h5"
     _write(p, 2)
     with pytest.raises(RunFileError, match=rf"{W.N} particles, expected {W.N + 1}") as e:
-        RunWriter(p, W.CONFIG, W.TOML, W.N + 1, W.NAMES, mode="resume")
+        RunWriter(p, W.CONFIG, W.TOML, W.N + 1, W.NAMES, W.COLUMNS, mode="resume")
     assert str(p) in str(e.value)
     with pytest.raises(RunFileError, match="controller names"):
-        RunWriter(p, W.CONFIG, W.TOML, W.N, ["other"], mode="resume")
+        RunWriter(p, W.CONFIG, W.TOML, W.N, ["other"], W.COLUMNS, mode="resume")
+    with pytest.raises(RunFileError, match="load-step columns"):
+        RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, {**W.COLUMNS, "extra": ("f8", "1")},
+                  mode="resume")
+    with pytest.raises(RunFileError, match="load-step columns"):
+        RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, {**W.COLUMNS, "steps": ("f8", "1")},
+                  mode="resume")
     with RunReader(p) as run:  # untouched
         assert run.n_snapshots == 2
 
 
+def test_columns_are_those_handed_in(tmp_path):
+    """The writer stores the caller's load-step columns (order, dtype, units); the reader
+    returns exactly those; the two linking columns are required."""
+    cols = {"snapshot": ("i8", "1"), "zeta": ("f8", "J"), "index": ("i8", "1"), "a": ("i8", "m")}
+    p = tmp_path / "run.h5"
+    with RunWriter(p, {}, "", W.N, [], cols) as w:
+        w.write_snapshot(Snapshot(W.make_snapshot(0).state, W.make_snapshot(0).contacts))
+        w.write_load_step({"snapshot": 0, "zeta": 2.5, "index": 0, "a": 7})
+    with RunReader(p) as run:
+        assert run.columns == {"snapshot": "1", "zeta": "J", "index": "1", "a": "m"}
+        t = run.load_steps()
+        assert list(t) == ["snapshot", "zeta", "index", "a"]
+        assert t["a"].dtype == np.int64 and t["zeta"].dtype == np.float64 and t["zeta"][0] == 2.5
+        assert np.array_equal(run.snapshot(0).state.rate, W.make_snapshot(0).state.rate)
+    for missing in ("index", "snapshot"):
+        with pytest.raises(ValueError, match=missing):
+            RunWriter(tmp_path / f"no_{missing}.h5", {}, "", W.N, [],
+                      {k: v for k, v in cols.items() if k != missing})
+    with pytest.raises(ValueError, match="dtypes"):
+        RunWriter(tmp_path / "bad.h5", {}, "", W.N, [], {**cols, "s": ("U8", "")})
+
+
 def test_bad_snapshot_shapes():
     good = W.make_snapshot(3)
-    kw = {f: getattr(good, f) for f in good.__dataclass_fields__}
+    st = {f: getattr(good.state, f) for f in good.state.__dataclass_fields__}
+    ct = {f: getattr(good.contacts, f) for f in good.contacts.__dataclass_fields__}
     cases = {
         "position": np.zeros((7, 3)),
         "velocity": np.zeros((6, 2)),
         "angular_velocity": np.zeros((7, 1)),
         "box": np.zeros(3),
-        "contact_pairs": np.zeros((3, 3), dtype=int),
-        "contact_normal_force": np.zeros(2),
-        "contact_branch": np.zeros((3,)),
+        "rate": np.zeros(1),
         "history_displacement": np.zeros((5, 2)),
     }
     for name, bad in cases.items():
-        with pytest.raises(ValueError, match=rf"Snapshot\.{name}: shape \(.*expected"):
-            Snapshot(**{**kw, name: bad})
+        with pytest.raises(ValueError, match=rf"State\.{name}: shape \(.*expected"):
+            State(**{**st, name: bad})
+    for name, bad in {"pairs": np.zeros((3, 3), dtype=int), "normal_force": np.zeros(2),
+                      "branch": np.zeros((3,))}.items():
+        with pytest.raises(ValueError, match=rf"Contacts\.{name}: shape \(.*expected"):
+            Contacts(**{**ct, name: bad})
     with pytest.raises(ValueError, match="kind"):
-        Snapshot(**{**kw, "kind": "other"})
+        Snapshot(good.state, good.contacts, kind="other")
     with pytest.raises(ValueError, match="i < j"):
-        Snapshot(**{**kw, "contact_pairs": good.contact_pairs[:, ::-1]})
+        Contacts(**{**ct, "pairs": good.contacts.pairs[:, ::-1]})
     with pytest.raises(ValueError, match="out of range"):
-        Snapshot(**{**kw, "contact_pairs": good.contact_pairs + 10})
+        Snapshot(good.state, Contacts(**{**ct, "pairs": good.contacts.pairs + 10}))
+    with pytest.raises(TypeError, match="State"):
+        Snapshot(st, good.contacts)
 
 
 def test_writer_rejects_bad_rows(tmp_path):
-    with RunWriter(tmp_path / "run.h5", W.CONFIG, W.TOML, W.N, W.NAMES) as w:
+    with RunWriter(tmp_path / "run.h5", W.CONFIG, W.TOML, W.N, W.NAMES, W.COLUMNS) as w:
         with pytest.raises(ValueError, match="'bogus'"):
             w.write_load_step({**W.load_row(0, 0), "bogus": 1.0})
         row = W.load_row(0, 0)
@@ -316,11 +352,11 @@ def test_writer_rejects_bad_rows(tmp_path):
             w.write_load_step({**W.load_row(0, 0), "steps": 1.5})
         snap = W.make_snapshot(0)
         with pytest.raises(ValueError, match="controller"):
-            w.write_snapshot(Snapshot(**{**snap.__dict__, "controller": {"p_target": 1.0}}))
+            w.write_snapshot(Snapshot(snap.state, snap.contacts, controller={"p_target": 1.0}))
         z = np.zeros((3, 2))
         with pytest.raises(ValueError, match="particles"):
-            w.write_snapshot(Snapshot(0, 0.0, -1, "periodic", [1, 1], z, z, np.zeros(3), [], [], [], [], [], [],
-                                      {"p_target": 0.0, "strain_rate": 0.0}))
+            w.write_snapshot(Snapshot(State(z, z, np.zeros(3), [1, 1], [0, 0]), Contacts([], [], [], []),
+                                      controller={"p_target": 0.0, "strain_rate": 0.0}))
         assert w.n_snapshots == 0 and w.n_load_steps == 0
     with RunReader(tmp_path / "run.h5") as run:
         assert run.n_snapshots == 0 and len(run.load_steps()["index"]) == 0
@@ -331,15 +367,15 @@ def test_writer_rejects_bad_rows(tmp_path):
 def test_summary_json_and_table(tmp_path, capsys):
     p = tmp_path / "run.h5"
     _write(p, 6)
-    assert summary_command(str(p), as_json=True) == 0
+    assert cli.main(["summary", str(p), "--json"]) == 0
     lines = capsys.readouterr().out.splitlines()
     rows = [json.loads(x) for x in lines]
     assert len(rows) == 3
-    assert set(rows[0]) == set(LOAD_STEP_COLUMNS)
+    assert set(rows[0]) == set(W.COLUMNS)
     assert [r["index"] for r in rows] == [0, 1, 2]
     assert [r["equilibrated"] for r in rows] == [False, True, False]
     assert rows[1]["p_ext"] == 1.5 and rows[1]["steps"] == 1001 and isinstance(rows[1]["steps"], int)
-    assert summary_command(str(p), as_json=False) == 0
+    assert cli.main(["summary", str(p)]) == 0
     out = capsys.readouterr().out.splitlines()
     assert "3 load steps" in out[0]
     header, body = out[1], out[2:]
@@ -349,7 +385,7 @@ def test_summary_json_and_table(tmp_path, capsys):
 
 def test_summary_cli_and_nan(tmp_path):
     p = tmp_path / "run.h5"
-    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES) as w:
+    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, W.COLUMNS) as w:
         w.write_snapshot(W.make_snapshot(0))
         w.write_load_step({**W.load_row(0, 0), "mu": float("nan")})
     r = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "summary", str(p), "--json"],
@@ -383,7 +419,7 @@ def test_kill9_at_random_points_during_writes(tmp_path):
             n = run.n_snapshots
             assert n >= after
             assert all(W.same(run.snapshot(k), W.make_snapshot(k)) for k in range(n))
-        with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume") as w:
+        with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, W.COLUMNS, mode="resume") as w:
             assert w.n_snapshots == n
             w.write_snapshot(W.make_snapshot(n))
         with RunReader(p) as run:
@@ -402,13 +438,13 @@ def test_live_writer_refuses_resume_and_overwrite(tmp_path):
         assert proc.stdout.readline().strip() == "ready"
         for mode in ("resume", "overwrite"):
             with pytest.raises(RunFileError, match="another live process"):
-                RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode=mode)
+                RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, W.COLUMNS, mode=mode)
         with RunReader(p) as run:  # reading a live file is fine
             assert run.n_snapshots == 2
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
-    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, mode="resume") as w:  # dead now: allowed
+    with RunWriter(p, W.CONFIG, W.TOML, W.N, W.NAMES, W.COLUMNS, mode="resume") as w:  # dead now: allowed
         assert w.n_snapshots == 2
 
 

@@ -7,7 +7,7 @@ import argparse
 import sys
 
 from taichi_dem.pictures.render import FrameWriter, make_animation
-from taichi_dem.storage.runfile import RunReader
+from taichi_dem.storage.reader import RunReader
 
 
 def main(argv=None) -> int:

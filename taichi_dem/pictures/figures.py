@@ -59,7 +59,7 @@ class RunData:
     def snapshot(self, i: int):
         """Equilibrated snapshot of load step i (read on demand, cached)."""
         if i not in self._snapshots:
-            from taichi_dem.storage.runfile import RunReader
+            from taichi_dem.storage.reader import RunReader
             with RunReader(self.path) as run:
                 self._snapshots[i] = run.load_step_snapshot(i)
         return self._snapshots[i]
@@ -82,7 +82,7 @@ def load_run(path: str, cells: bool = True) -> RunData:
     A missing cells companion file is not an error here: ``cells`` stays None and
     ``cells_error`` holds the MissingDataError message (naming ``taichi-dem cells RUN.h5``).
     """
-    from taichi_dem.storage.runfile import RunReader
+    from taichi_dem.storage.reader import RunReader
     with RunReader(path) as run:
         steps = {k: np.asarray(v) for k, v in run.load_steps().items()}
         rd = RunData(path=os.fspath(path), steps=steps, config=run.config, radius=run.radius,
@@ -462,8 +462,8 @@ def fig6_cells(runs, out_dir, pdf=True, steps=None, color_by="order", window=Non
         d = r.cells[i]
         s = _step_index(d, i)
         snap = r.snapshot(s)
-        box = np.asarray(snap.box)
-        polys = cell_polygons(d, snap.position, box)
+        box = np.asarray(snap.state.box)
+        polys = cell_polygons(d, snap.state.position, box)
         ca = cell_arrays(d, R)
         val = ca["order"] if color_by == "order" else ca["v"]
         w = window or (0.0, 0.0, min(60.0, box[0] / R), min(60.0, box[1] / R))
@@ -485,7 +485,7 @@ def fig6_cells(runs, out_dir, pdf=True, steps=None, color_by="order", window=Non
         pc = PolyCollection(shifted, array=np.asarray(vals), cmap="viridis", norm=norm,
                             edgecolors="k", linewidths=0.3)
         ax.add_collection(pc)
-        pos = snap.position
+        pos = snap.state.position
         reps = np.concatenate([pos + box * np.array([a, b]) for a in (-1, 0, 1)
                                for b in (-1, 0, 1)])
         m = (reps[:, 0] > x0 - 2 * R) & (reps[:, 0] < x0 + ww + 2 * R) & \
@@ -514,7 +514,7 @@ def fig10_ellipses(runs, out_dir, pdf=True, orders=(4, 6, 8, 12, 20, 40)):
     d = r.cells[i]
     s = _step_index(d, i)
     snap = r.snapshot(s)
-    polys = cell_polygons(d, snap.position, snap.box)
+    polys = cell_polygons(d, snap.state.position, snap.state.box)
     ca = cell_arrays(d, r.radius)
     chosen = []
     for c in orders:

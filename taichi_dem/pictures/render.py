@@ -360,10 +360,10 @@ def render_frame(position, radius, box, pairs, normal_force, branch=None, size: 
 
 
 def render_snapshot(snap: Any, radius, size: int = 1600, **kw) -> np.ndarray:
-    """:func:`render_frame` of a snapshot-like object (``position``, ``box``, ``contact_*``)."""
-    return render_frame(snap.position, radius, snap.box, snap.contact_pairs,
-                        snap.contact_normal_force, getattr(snap, "contact_branch", None),
-                        size=size, **kw)
+    """:func:`render_frame` of a :class:`~taichi_dem.storage.snapshot.Snapshot`."""
+    c = snap.contacts
+    return render_frame(snap.state.position, radius, snap.state.box, c.pairs, c.normal_force,
+                        c.branch, size=size, **kw)
 
 
 def png_bytes(image: np.ndarray, compress_level: int = 1) -> bytes:

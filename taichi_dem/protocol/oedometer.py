@@ -25,9 +25,33 @@ import numpy as np
 from taichi_dem import config as config_mod
 from taichi_dem.engine.controller import pressure_program, rate_cap
 from taichi_dem.engine.model import build_model
+from taichi_dem.protocol.table import CONTROLLER_NAMES, LOAD_STEP_COLUMNS
+from taichi_dem.state import Contacts, ControllerState, State
+from taichi_dem.storage.reader import RunReader
+from taichi_dem.storage.snapshot import Snapshot
+from taichi_dem.storage.writer import RunWriter, check_output_path
 
-CONTROLLER_NAMES = ["load_step", "steps_in_load", "rate_x", "rate_y", "calm", "wall_s"]
 RUN_FILE = "run.h5"
+
+
+def _sim_state(sim, history: bool = True) -> State:
+    # TODO(merge): the engine returns State itself after the engine refactor
+    st = sim.state(history=history)
+    hp, hd = st["history"] if history else (None, None)
+    return State(st["position"], st["velocity"], st["angular_velocity"], st["box"], st["rate"],
+                 st["step"], st["time"], hp, hd)
+
+
+def _sim_contacts(sim) -> Contacts:
+    c = sim.contacts()
+    return Contacts(c.pairs, c.normal_force, c.tangential_force, c.branch)
+
+
+def _sim_load(sim, state: State, calm: int) -> None:
+    sim.set_state(state.position, state.box, state.velocity, state.angular_velocity,
+                  history=(state.history_pairs, state.history_displacement), step=state.step,
+                  time=state.time, rate=state.rate)
+    sim.calm[None] = calm
 
 
 def _z_stats(pairs: np.ndarray, n: int) -> tuple[float, float, float]:
@@ -78,8 +102,6 @@ class Oedometer:
 
     def __init__(self, cfg: config_mod.Config, out_dir, mode: str = "new", quiet: bool = False,
                  render: bool = True, config_toml: str | None = None):
-        from taichi_dem.storage.runfile import RunReader, check_output_path
-
         self.out = Path(out_dir)
         self.run_path = self.out / RUN_FILE
         check_output_path(self.run_path, mode)  # errors before any compute
@@ -115,7 +137,6 @@ class Oedometer:
         from taichi_dem.engine import backend
         from taichi_dem.pictures.render import FrameWriter
         from taichi_dem.engine.simulation import Simulation
-        from taichi_dem.storage.runfile import RunWriter
 
         backend.init_from_config(self.cfg)
         self.out.mkdir(parents=True, exist_ok=True)
@@ -129,60 +150,37 @@ class Oedometer:
         # the cell grid depends only on the current box (Simulation.max_cells comes from N), so a
         # resumed run can be built directly from its snapshot and still match bit for bit
         st = self._initial_state() if snap is None else dict(
-            position=snap.position, box=snap.box, velocity=snap.velocity)
+            position=snap.state.position, box=snap.state.box, velocity=snap.state.velocity)
         self.sim = Simulation(self.cfg, st["position"], st["box"], st["velocity"], model=self.model)
         if snap is None:
-            self.state = {"load_step": 0, "steps_in_load": 0, "calm": 0, "wall_s": 0.0}
+            self.ctl = ControllerState()
         else:
-            ctl = snap.controller
-            self._reload(snap.position, snap.box, snap.velocity, snap.angular_velocity,
-                         (snap.history_pairs, snap.history_displacement), snap.step, snap.time,
-                         (ctl["rate_x"], ctl["rate_y"]), int(ctl["calm"]))
-            if snap.kind == "load_step":  # that load step is done: start the next one
-                self.state = {"load_step": snap.load_step + 1, "steps_in_load": 0, "calm": 0,
-                              "wall_s": 0.0}
-            else:
-                self.state = {"load_step": int(ctl["load_step"]),
-                              "steps_in_load": int(ctl["steps_in_load"]),
-                              "calm": int(ctl["calm"]), "wall_s": float(ctl["wall_s"])}
+            saved = ControllerState(**snap.controller)
+            _sim_load(self.sim, snap.state, saved.calm)
+            # a load-step snapshot closes its load step: start the next one
+            self.ctl = ControllerState(load_step=snap.load_step + 1) if snap.kind == "load_step" \
+                else saved
             self.progress.event(f"resumed from snapshot at step {snap.step} ({snap.kind}, load "
                                 f"step {snap.load_step})")
         self.writer = RunWriter(self.run_path, self.cfg.to_dict(), self.config_toml, self.sim.n,
-                                CONTROLLER_NAMES, mode=self.mode)
+                                CONTROLLER_NAMES, LOAD_STEP_COLUMNS, mode=self.mode)
         if self.render:
             out = self.cfg.output
             self.frames = FrameWriter(self.out, every=out.frame_every, size=out.frame_size,
                                       radius=self.cfg.physics.radius)
 
-    def _reload(self, position, box, velocity, omega, history, step, time_s, rate, calm):
-        self.sim.set_state(position, box, velocity, omega, history=history, step=step,
-                           time=time_s, rate=rate)
-        self.sim.calm[None] = calm
-
     # ------------------------------------------------------------------ snapshots
-    def _snapshot(self, kind: str):
-        from taichi_dem.storage.runfile import Snapshot
-
-        sim = self.sim
-        st = sim.state()
-        c = sim.contacts()
-        hp, hd = st["history"]
-        ctl = {"load_step": self.state["load_step"], "steps_in_load": self.state["steps_in_load"],
-               "rate_x": st["rate"][0], "rate_y": st["rate"][1], "calm": int(sim.calm[None]),
-               "wall_s": self.state["wall_s"]}
-        snap = Snapshot(step=st["step"], time=st["time"], load_step=self.state["load_step"],
-                        kind=kind, box=st["box"], position=st["position"],
-                        velocity=st["velocity"], angular_velocity=st["angular_velocity"],
-                        contact_pairs=c.pairs, contact_normal_force=c.normal_force,
-                        contact_tangential_force=c.tangential_force, contact_branch=c.branch,
-                        history_pairs=hp, history_displacement=hd, controller=ctl)
+    def _snapshot(self, kind: str) -> tuple[int, Snapshot]:
+        """Write a snapshot of the running state; the run continues from exactly what was
+        written (canonical restart point, see the module docstring)."""
+        self.ctl.calm = int(self.sim.calm[None])
+        snap = Snapshot(state=_sim_state(self.sim), contacts=_sim_contacts(self.sim), kind=kind,
+                        load_step=self.ctl.load_step, controller=self.ctl.as_dict())
         index = self.writer.write_snapshot(snap)
-        # canonical restart point: continue from exactly what was written (see module docstring)
-        self._reload(snap.position, snap.box, snap.velocity, snap.angular_velocity, (hp, hd),
-                     snap.step, snap.time, st["rate"], ctl["calm"])
+        _sim_load(self.sim, snap.state, self.ctl.calm)
         return index, snap
 
-    def _frame(self, snap, name=None):
+    def _frame(self, snap: Snapshot, name: str | None = None):
         if self.frames is None:
             return
         if name is None:
@@ -195,8 +193,8 @@ class Oedometer:
         sim = self.sim
         sig = sim.stress_tensor()
         index, snap = self._snapshot("load_step")
-        z_all, z_pruned, rattlers = _z_stats(snap.contact_pairs, sim.n)
-        d = snap.contact_branch
+        z_all, z_pruned, rattlers = _z_stats(snap.contacts.pairs, sim.n)
+        d = snap.contacts.branch
         overlap = (2 * self.model.radius - np.sqrt((d * d).sum(1))).max() if len(d) else 0.0
         row = {
             "index": k, "p_ext": p_ext, "P_star": p_ext / self.model.pressure_scale
@@ -205,7 +203,7 @@ class Oedometer:
             "syy": sig[1, 1], "e": sim.void_ratio(), "z": z_all, "z_without_rattlers": z_pruned,
             "rattler_fraction": rattlers, "max_overlap_over_R": overlap / self.model.radius,
             "kinetic_energy": sim.kinetic_energy(), "equilibrated": int(equilibrated),
-            "steps": self.state["steps_in_load"], "wall_s": self.state["wall_s"],
+            "steps": self.ctl.steps_in_load, "wall_s": self.ctl.wall_s,
             "snapshot": index, "mu": self.cfg.physics.friction,
         }
         self.writer.write_load_step(row)
@@ -219,7 +217,7 @@ class Oedometer:
         ke = float(sim.kinetic[None]) / (sim.n * self.model.energy_scale)
         done = [r["steps"] for r in self.rows]
         left = len(self.program) - k
-        eta = (np.mean(done) * left - self.state["steps_in_load"]) / rate_steps if done and rate_steps > 0 else float("nan")
+        eta = (np.mean(done) * left - self.ctl.steps_in_load) / rate_steps if done and rate_steps > 0 else float("nan")
         head = (f"[load {k + 1}/{len(self.program)}] p_ext {p_ext:.3g} N/m  p/p_ext {p / p_ext:6.3f}"
                 f"  e {sim.void_ratio():.3f}  ")
         if not math.isfinite(eta):
@@ -234,19 +232,19 @@ class Oedometer:
         self._start()
         sim, out, ld = self.sim, self.cfg.output, self.cfg.loading
         try:
-            for k in range(self.state["load_step"], len(self.program)):
+            for k in range(self.ctl.load_step, len(self.program)):
                 p_ext = self.program[k]
-                if self.state["load_step"] != k:
-                    self.state = {"load_step": k, "steps_in_load": 0, "calm": 0, "wall_s": 0.0}
-                calm = self.state["calm"]
+                if self.ctl.load_step != k:
+                    self.ctl = ControllerState(load_step=k)
+                calm = self.ctl.calm
                 sim.set_servo(p_ext, rate_cap(p_ext, self.model.mass,
                                               self.cfg.controller.max_inertial_number))
                 sim.calm[None] = calm
                 self.progress.event(f"load step {k + 1}/{len(self.program)}: p_ext = {p_ext:.4g} N/m")
                 equilibrated = False
-                while self.state["steps_in_load"] < ld.max_steps:
+                while self.ctl.steps_in_load < ld.max_steps:
                     step = int(sim.step[None])
-                    targets = [ld.max_steps - self.state["steps_in_load"]]
+                    targets = [ld.max_steps - self.ctl.steps_in_load]
                     for every in (out.snapshot_every, out.frame_every if self.frames else 0):
                         if every > 0:
                             targets.append(every - step % every)
@@ -254,8 +252,8 @@ class Oedometer:
                     t0 = time.perf_counter()
                     done = sim.run(n, stop_when_calm=True)
                     dt = time.perf_counter() - t0
-                    self.state["steps_in_load"] += done
-                    self.state["wall_s"] += dt
+                    self.ctl.steps_in_load += done
+                    self.ctl.wall_s += dt
                     step = int(sim.step[None])
                     if int(sim.calm[None]) >= ld.window:
                         equilibrated = True
@@ -286,14 +284,10 @@ class Oedometer:
             self.progress.close()
         return self.rows
 
-    def _snapshot_like(self):
-        """Positions and contacts for a frame without writing a snapshot."""
-        from types import SimpleNamespace
-
-        st, c = self.sim.state(history=False), self.sim.contacts()
-        return SimpleNamespace(step=st["step"], position=st["position"], box=st["box"],
-                               contact_pairs=c.pairs, contact_normal_force=c.normal_force,
-                               contact_branch=c.branch)
+    def _snapshot_like(self) -> Snapshot:
+        """The running state as a Snapshot record for a frame, without writing it."""
+        return Snapshot(state=_sim_state(self.sim, history=False), contacts=_sim_contacts(self.sim),
+                        load_step=self.ctl.load_step)
 
 
 def post_process(out_dir, quiet: bool = False) -> None:

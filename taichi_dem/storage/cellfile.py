@@ -50,7 +50,7 @@ def cells_path(run_path: str | os.PathLike) -> Path:
 
 
 def _open_run(run_path: str):
-    from taichi_dem.storage.runfile import RunReader   # lazy: h5py SWMR reader owned by snapshot.py
+    from taichi_dem.storage.reader import RunReader   # lazy: h5py SWMR reader owned by snapshot.py
     return RunReader(run_path)
 
 
@@ -68,7 +68,7 @@ def analyse_run(run_path: str) -> tuple[float, list[dict]]:
         out = []
         for i in range(n):
             snap = run.load_step_snapshot(i)
-            res = find_cells(snap.position, snap.box, snap.contact_pairs, radius=radius)
+            res = find_cells(snap.state.position, snap.state.box, snap.contacts.pairs, radius=radius)
             s = res.summary()
             s.update(cell_statistics(res))
             s["load_step"] = int(rows["index"][i])

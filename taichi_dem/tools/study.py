@@ -147,7 +147,7 @@ def _cell_stats(snap, radius):
     from taichi_dem.analysis.cells import find_cells
     from taichi_dem.analysis.stats import order_distribution
 
-    res = find_cells(snap.position, snap.box, snap.contact_pairs, radius=radius)
+    res = find_cells(snap.state.position, snap.state.box, snap.contacts.pairs, radius=radius)
     pc = order_distribution(res.order)
     return res.z, res.c_mean, {int(c): float(p) for c, p in zip(pc["c"], pc["P"])}
 
@@ -160,7 +160,7 @@ def run_setting(spec: dict) -> dict:
 
     from taichi_dem.engine import backend
     from taichi_dem.protocol.oedometer import Oedometer
-    from taichi_dem.storage.runfile import RunReader
+    from taichi_dem.storage.reader import RunReader
 
     cfg = base_config(spec["n"], spec["mu"], spec["quick"], spec["seed"])
     if spec["over"]:
