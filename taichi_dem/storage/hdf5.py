@@ -12,6 +12,23 @@ import h5py
 from taichi_dem.storage.schema import RunFileError
 
 
+class Handle:
+    """Base of the reader and writer: a context manager whose exit calls ``close()``."""
+
+    _f: h5py.File | None = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+
 def fapl() -> h5py.h5p.PropFAID:
     """File-access properties: low bound v110 (SWMR-capable, readable by HDF5 >= 1.10 tools)."""
     p = h5py.h5p.create(h5py.h5p.FILE_ACCESS)

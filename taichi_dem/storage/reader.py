@@ -14,7 +14,7 @@ from taichi_dem.storage.schema import (KINDS, ROW_LAST, ROW_SNAPSHOT, RunFileErr
 from taichi_dem.storage.snapshot import Snapshot
 
 
-class RunReader:
+class RunReader(hdf5.Handle):
     """A run file opened for reading: metadata as attributes, frames and load steps on demand.
 
     ``config`` (nested dict), ``config_toml`` (text the run was started with), ``version``,
@@ -44,17 +44,6 @@ class RunReader:
         except BaseException:
             self._f.close()
             raise
-
-    def __enter__(self) -> RunReader:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def close(self) -> None:
-        if self._f is not None:
-            self._f.close()
-            self._f = None
 
     @property
     def radius(self) -> float:

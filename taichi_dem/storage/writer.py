@@ -173,7 +173,7 @@ def _rewrite_clean(path: Path) -> tuple[h5py.File, int]:
         raise
 
 
-class RunWriter:
+class RunWriter(hdf5.Handle):
     """Live, crash-safe writer of a run file (see the module docstring).
 
     ``controller_names``: the per-frame controller values every Snapshot carries;
@@ -221,10 +221,7 @@ class RunWriter:
             fsync_path(self.path.parent)
             return f
         except BaseException:
-            if f is not None:
-                with contextlib.suppress(Exception):
-                    f.close()
-            self._release_lock()
+            self._abandon(f)
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
             raise
@@ -276,25 +273,22 @@ class RunWriter:
             f.flush()
             return f
         except BaseException:
-            if f is not None:
-                with contextlib.suppress(Exception):
-                    f.close()
-            self._release_lock()
+            self._abandon(f)
             raise
 
-    # -- context manager -------------------------------------------------------------------
-    def __enter__(self) -> RunWriter:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
+    # -- closing ---------------------------------------------------------------------------
     def close(self) -> None:
         if self._f is not None:
             with contextlib.suppress(Exception):
                 self._f.flush()
-            self._f.close()
-            self._f = None
+        super().close()
+        self._release_lock()
+
+    def _abandon(self, f: h5py.File | None) -> None:
+        """Close a half-opened file and release the lock after a failed open."""
+        if f is not None:
+            with contextlib.suppress(Exception):
+                f.close()
         self._release_lock()
 
     def __del__(self) -> None:  # pragma: no cover
