@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from taichi_dem.analysis import packings as P
-from taichi_dem.analysis.cells import find_cells, polygon_shape
+from taichi_dem.analysis.cells import cell_polygons, find_cells, mean_order_of_z, polygon_shape
 
 SHIFT = (0.37, 1.91)   # moves discs across the periodic boundary
 
@@ -256,3 +256,37 @@ def test_bad_radius_and_tiny_box():
         find_cells(x2, box2, pairs2)
     with pytest.raises(ValueError, match="radius: None"):
         _ = find_cells(x, box, pairs).area_over_vg
+
+
+def test_polygon_shape_semi_axes_recover_an_ellipse():
+    t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    a, b, ang = 3.0, 1.2, 0.4
+    x = np.stack([a * np.cos(t), b * np.sin(t)], 1)
+    rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    poly = x @ rot.T + [5.0, -2.0]
+    s = polygon_shape(poly)
+    a2, b2 = s["semi_axes"]
+    np.testing.assert_allclose(s["centroid"], [5.0, -2.0], atol=1e-9)
+    np.testing.assert_allclose([a2, b2], [a, b], rtol=1e-3)
+    assert abs(np.sin(s["orientation"] - ang)) < 1e-3
+    # clockwise orientation gives the same ellipse
+    np.testing.assert_allclose(polygon_shape(poly[::-1])["semi_axes"], [a2, b2])
+    # a square: b/a = 1, second moment of a square of side s is s^4/12 = A a^2/4 -> a = s/sqrt3
+    sq = np.array([[0, 0], [2, 0], [2, 2], [0, 2]], float)
+    np.testing.assert_allclose(polygon_shape(sq)["semi_axes"], [2 / np.sqrt(3)] * 2)
+
+
+def test_cell_polygons_unwrap_across_the_boundary():
+    box = np.array([10.0, 10.0])
+    pos = np.array([[9.5, 5.0], [0.5, 5.0], [0.0, 6.5]])
+    (poly,) = cell_polygons(np.array([0, 1, 2]), np.array([0, 3]), pos, box)
+    np.testing.assert_allclose(poly, [[9.5, 5.0], [10.5, 5.0], [10.0, 6.5]])
+
+
+def test_mean_order_of_z_is_euler_on_the_torus():
+    # lattices: triangular z = 6 -> c = 3, square z = 4 -> c = 4, honeycomb z = 3 -> c = 6
+    for gen, args in ((P.triangular_lattice, (6, 4)), (P.square_lattice, (5, 4)),
+                      (P.honeycomb_lattice, (3, 2))):
+        res = find_cells(*gen(*args)[:3])
+        assert float(mean_order_of_z(res.z)) == pytest.approx(res.c_mean, rel=1e-12)
+    assert np.isnan(mean_order_of_z(2.0)) and np.isnan(mean_order_of_z(1.5))

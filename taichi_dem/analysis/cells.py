@@ -1,6 +1,6 @@
 """Granular cells: faces of the contact graph of a doubly periodic disc packing (pure numpy/scipy).
 
-A *cell* is the smallest loop of discs in contact (paper §3, notes/physics.md §5). The contact
+A *cell* is the smallest loop of discs in contact (paper §3; docs/physics.md, "Cells"). The contact
 graph (edges join the centres of touching discs) is embedded on the torus of the periodic box
 by its rotation system: around every disc the contacts are ordered by the angle of the
 minimum-image branch vector, and a face is traced by always turning to the next edge in that
@@ -37,7 +37,10 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-__all__ = ["CellResult", "find_cells", "validate_inputs", "minimum_image", "polygon_shape", "prune"]
+from taichi_dem.geometry import minimum_image, unwrap_loop
+
+__all__ = ["CellResult", "find_cells", "validate_inputs", "polygon_shape", "cell_polygons",
+           "mean_order_of_z", "prune"]
 
 
 @dataclass
@@ -117,7 +120,6 @@ class CellResult:
             "c_mean": float(self.c_mean), "euler": int(self.euler),
             "area_residual": float(self.area_residual),
             "area_residual_rel": float(self.area_residual / box_area) if box_area > 0 else 0.0,
-            "aspect_ratio_mean": float(self.aspect_ratio.mean()) if self.n_cells else float("nan"),
             "non_disc_faces": int(nd.get("wrapping", 0) + nd.get("outer", 0) + nd.get("floating_faces", 0)),
         }
         out.update({f"non_disc_{k}": v for k, v in nd.items()})
@@ -196,11 +198,6 @@ def validate_inputs(position, box, pairs, radius=None):
     b = _as_box(box)
     x = _as_position(position, b)
     return x, b, _as_pairs(pairs, x.shape[0]), _as_radius(radius)
-
-
-def minimum_image(d: np.ndarray, box: np.ndarray) -> np.ndarray:
-    """Minimum-image displacement vectors, shape like ``d`` (..., 2), m."""
-    return d - box * np.round(d / box)
 
 
 # ----------------------------------------------------------------------------- graph steps
@@ -314,7 +311,8 @@ def _polygon_moments(label: np.ndarray, n_faces: int, rel: np.ndarray, d: np.nda
 
 
 def _shape(area, first, second):
-    """Centroid offset (F,2), central tensor (F,2,2), aspect ratio b/a (F,), orientation (F,)."""
+    """Centroid offset (F,2), central tensor (F,2,2), aspect ratio b/a (F,), orientation (F,) and
+    the largest eigenvalue lambda_max (F,) of the central tensor (m^4)."""
     c = first / area[:, None]
     jxx = second[:, 0] - area * c[:, 0] ** 2
     jyy = second[:, 1] - area * c[:, 1] ** 2
@@ -326,15 +324,19 @@ def _shape(area, first, second):
     ratio = np.sqrt(lmin / lmax)
     theta = np.mod(0.5 * np.arctan2(2.0 * jxy, jxx - jyy), np.pi)
     theta[theta >= np.pi] = 0.0            # mod of -0.0 / -tiny rounds up to pi
-    return c, tensor, ratio, theta
+    return c, tensor, ratio, theta, lmax
 
 
 def polygon_shape(vertices) -> dict:
-    """Area, centroid, aspect ratio b/a and long-axis orientation of one simple polygon.
+    """Area, centroid, aspect ratio b/a, long-axis orientation and equivalent-ellipse semi-axes
+    of one simple polygon.
 
-    vertices: (k, 2) in m, counter-clockwise (clockwise gives a negative area). Same formulas as
-    the per-cell quantities of :func:`find_cells` (area second-moment tensor about the centroid).
-    Returns {"area" m^2, "centroid" (2,) m, "aspect_ratio", "orientation" rad in [0, pi)}.
+    vertices: (k, 2) in m, either orientation. Same formulas as the per-cell quantities of
+    :func:`find_cells` (area second-moment tensor about the centroid). The semi-axes are those of
+    the uniform ellipse with the same area A and tensor: its second moment is A a^2 / 4 along the
+    major axis and A b^2 / 4 along the minor one, so a = 2 sqrt(lambda_max / A) and b = a b/a.
+    Returns {"area" m^2 (negative for a clockwise polygon), "centroid" (2,) m, "aspect_ratio",
+    "orientation" rad in [0, pi), "semi_axes" (2,) m = (a, b) with a >= b}.
     """
     v = np.asarray(vertices, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3:
@@ -343,9 +345,29 @@ def polygon_shape(vertices) -> dict:
     d = np.roll(rel, -1, axis=0) - rel
     lab = np.zeros(v.shape[0], dtype=np.int64)
     area, first, second = _polygon_moments(lab, 1, rel, d)
-    off, _, ratio, theta = _shape(area, first, second)
+    sign = np.sign(area)                   # the moments of a clockwise walk change sign
+    off, _, ratio, theta, lmax = _shape(area * sign, first * sign, second * sign)
+    a = 2.0 * np.sqrt(lmax[0] / (area[0] * sign[0]))
     return {"area": float(area[0]), "centroid": v[0] + off[0], "aspect_ratio": float(ratio[0]),
-            "orientation": float(theta[0])}
+            "orientation": float(theta[0]), "semi_axes": np.array([a, a * ratio[0]])}
+
+
+def cell_polygons(members, member_offsets, position, box) -> list[np.ndarray]:
+    """Unwrapped polygons of cells: for cell k the positions (order[k], 2) m of its discs
+    ``members[member_offsets[k]:member_offsets[k+1]]`` in loop order, the first one where it is
+    in the box and each next one its minimum-image neighbour (:func:`taichi_dem.geometry.unwrap_loop`)."""
+    members = np.asarray(members, dtype=np.int64)
+    offs = np.asarray(member_offsets, dtype=np.int64)
+    x = np.asarray(position, dtype=np.float64)
+    return [unwrap_loop(x[members[offs[k]:offs[k + 1]]], box) for k in range(offs.size - 1)]
+
+
+def mean_order_of_z(z):
+    """Mean cell order c = 2 z / (z - 2) of a cellular contact graph on the torus with mean
+    coordination z (paper eq. 2, from V - E + F = 0); nan where z <= 2. Shape of ``z``."""
+    z = np.asarray(z, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(z > 2.0, 2.0 * z / (z - 2.0), np.nan)
 
 
 def _point_in_faces(q: np.ndarray, face_of_he: np.ndarray, n_cells: int, root_pos: np.ndarray,
@@ -435,7 +457,7 @@ def find_cells(position, box, pairs, radius=None) -> CellResult:
     sel = he_cell >= 0
     order = np.bincount(he_cell[sel], minlength=n_cells).astype(np.int64)
     c_area = area[is_cell]
-    off, tensor, ratio, theta = _shape(c_area, first[is_cell], second[is_cell])
+    off, tensor, ratio, theta, _ = _shape(c_area, first[is_cell], second[is_cell])
     root_pos = x[origin[root[is_cell]]]
     centroid = np.mod(root_pos + off, b)
     centroid[centroid >= b] = 0.0
