@@ -7,6 +7,8 @@ concept; heavy modules are imported lazily so ``taichi-dem --help`` is fast.
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 
 
@@ -72,6 +74,30 @@ def _summary(path: str, as_json: bool) -> int:
     return 0
 
 
+def cells_command(run_path: str, as_json: bool, out: str | None) -> int:
+    """``taichi-dem cells RUN.h5 [--json] [--out F]``: analyse, write the companion file, report.
+
+    Prints one JSON object per load step with ``--json`` (non-finite numbers as null), else a
+    short table. Returns the exit status 0.
+    """
+    from taichi_dem.analysis.run_cells import write_run_cells   # scipy, h5py: lazy
+
+    path, steps = write_run_cells(run_path, out)
+    if as_json:
+        for st in steps:
+            print(json.dumps({k: None if isinstance(v, float) and not math.isfinite(v) else v
+                              for k, v in st.scalars().items()}))
+    else:
+        cols = ("load_step", "p_ext", "n_cells", "z", "c_mean", "euler", "area_residual_rel",
+                "non_disc_faces", "aspect_ratio_mean", "fit_alpha", "fit_preferred")
+        print(" ".join(f"{c:>14}" for c in cols))
+        for st in steps:
+            s = st.scalars()
+            print(" ".join(f"{s[c]:>14}" if isinstance(s[c], str) else f"{s[c]:>14.6g}" for c in cols))
+        print(f"wrote {path} ({len(steps)} load steps)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -84,7 +110,6 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "summary":
             return _summary(args.run_file, args.json)
         if args.command == "cells":
-            from taichi_dem.storage.cellfile import cells_command
             return cells_command(args.run_file, as_json=args.json, out=args.out)
         if args.command == "report":
             from taichi_dem.pictures.report import report_command

@@ -14,6 +14,7 @@ import os
 import numpy as np
 
 from taichi_dem.analysis.packings import jammed_packing
+from taichi_dem.analysis.run_cells import write_run_cells
 from taichi_dem.protocol.table import CONTROLLER_NAMES, LOAD_STEP_COLUMNS
 from taichi_dem.state import Contacts, ControllerState, State
 from taichi_dem.storage.snapshot import Snapshot
@@ -25,7 +26,6 @@ RADIUS = 1.0e-6
 def make_run_file(path, mu: float = 0.5, n_steps: int = 4, n: int = 300, seed: int = 0,
                   with_cells: bool = True) -> str:
     x0, box0, pairs0, _ = jammed_packing(n, seed=seed, radius=RADIUS)
-    x0 = x0 / 1.0  # packings use radius=RADIUS directly
     n_disc = len(x0)
     config = {"physics": {"radius": RADIUS, "mu": mu}, "system": {"n": n_disc}}
     toml = f"[physics]\nradius = {RADIUS}\nmu = {mu}\n\n[system]\nn = {n_disc}\n"
@@ -55,42 +55,5 @@ def make_run_file(path, mu: float = 0.5, n_steps: int = 4, n: int = 300, seed: i
                        equilibrated=1, steps=1000, wall_s=2.0, snapshot=k, mu=mu)
             w.write_load_step(row)
     if with_cells:
-        write_cells(path)
+        write_run_cells(path)
     return os.fspath(path)
-
-
-def write_cells(path) -> None:
-    """The companion cells file via taichi_dem.storage.cellfile when that module exists."""
-    try:
-        from taichi_dem.storage import cellfile
-    except ImportError:
-        return
-    cellfile.cells_command(os.fspath(path), as_json=False, out=None)
-
-
-def cells_from_run(path) -> list[dict]:
-    """Per-step cell dicts computed directly with taichi_dem.analysis.cells (fallback for load_cells)."""
-    from taichi_dem.analysis.cells import find_cells
-    from taichi_dem.storage.reader import RunReader
-    out = []
-    with RunReader(path) as run:
-        for i in range(len(run.load_steps()["index"])):
-            s = run.load_step_snapshot(i)
-            res = find_cells(s.state.position, s.state.box, s.contacts.pairs, radius=run.radius)
-            d = {k: getattr(res, k) for k in ("order", "area", "centroid", "second_moment",
-                                                "aspect_ratio", "orientation", "members",
-                                                "member_offsets")}
-            d.update(res.summary())
-            d["area_over_vg"] = res.area_over_vg
-            d["load_step"] = i
-            out.append(d)
-    return out
-
-
-def load_with_cells(path):
-    """figures.load_run, with cells from cells_from_run when no companion file exists."""
-    from taichi_dem.pictures.figures import load_run
-    rd = load_run(path)
-    if rd.cells is None:
-        rd.cells = cells_from_run(path)
-    return rd

@@ -1,4 +1,4 @@
-"""Cells companion file: written from a real run file (snapshot.RunWriter), read back, JSON."""
+"""Cells companion file: written from a real run file (storage.writer.RunWriter), read back, JSON."""
 
 import json
 
@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from taichi_dem.analysis import packings as P
-from taichi_dem.storage.cellfile import MissingDataError, cells_command, cells_path, load_cells
 from taichi_dem.analysis.cells import find_cells
-
+from taichi_dem.cli import cells_command
 from taichi_dem.protocol.table import LOAD_STEP_COLUMNS
 from taichi_dem.state import Contacts, State
+from taichi_dem.storage.cellfile import MissingDataError, cells_path, load_cells
 from taichi_dem.storage.snapshot import Snapshot
 from taichi_dem.storage.writer import RunWriter
 

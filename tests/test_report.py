@@ -10,7 +10,7 @@ import pytest
 import conftest_figures as CF
 from taichi_dem.pictures import report as REP
 from taichi_dem.cli import main as cli_main
-from taichi_dem.pictures.figures import FIGURES
+from taichi_dem.pictures.figures import FIGURES, load_run
 
 
 @pytest.fixture(scope="module")
@@ -21,10 +21,6 @@ def two_runs(tmp_path_factory):
 
 
 def test_report_contains_every_figure_and_the_table(two_runs, tmp_path):
-    try:
-        import taichi_dem.storage.cellfile  # noqa: F401
-    except ImportError:
-        pytest.skip("taichi_dem.storage.cellfile not available: cell figures cannot be embedded")
     out = tmp_path / "r.html"
     assert cli_main(["report", *two_runs, "--out", str(out)]) == 0
     text = out.read_text(encoding="utf-8")
@@ -44,7 +40,7 @@ def test_report_contains_every_figure_and_the_table(two_runs, tmp_path):
 
 
 def test_step_table_values(two_runs):
-    rd = CF.load_with_cells(two_runs[0])
+    rd = load_run(two_runs[0])
     head, rows = REP.step_table(rd)
     assert len(rows) == 3 and len(rows[0]) == len(head)
     i_c, i_pred = head.index("c̄"), head.index("2z̄/(z̄−2)")

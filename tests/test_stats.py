@@ -61,3 +61,14 @@ def test_distributions_normalised():
     assert all(isinstance(v, (float, str)) for v in st.values())
     assert np.isfinite(st["fit_alpha"]) and st["fit_preferred"] in ("power_law", "exponential", "undecided")
     assert st["fit_xmin"] == S.TAIL_XMIN  # the tail beyond triangles and squares (see stats.py)
+
+
+def test_fit_tail_distinguishes_power_law_from_exponential_above_a_given_xmin():
+    rng = np.random.default_rng(0)
+    pw = 0.6 * (1 - rng.random(5000)) ** (-1 / 1.0)        # alpha = 2
+    fp = S.fit_tail(pw, xmin=0.6)
+    assert abs(fp["alpha"] - 2.0) < 0.1 and fp["preferred"] == "power_law"
+    ex = 0.6 + rng.exponential(2.0, 5000)
+    fe = S.fit_tail(ex, xmin=0.6)
+    assert abs(fe["lam"] - 0.5) < 0.05 and fe["preferred"] == "exponential"
+    assert S.fit_tail(np.array([1.0]), xmin=0.6)["preferred"] == "undecided"

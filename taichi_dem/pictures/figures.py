@@ -1,28 +1,37 @@
 """The paper's figures (Figs. 2-12) from one or more run files, matplotlib Agg, PNG (+ PDF).
 
-Several run files are the friction cases (labelled by mu, from ``load_steps()["mu"]`` or the
-config).  Figures 2 and 4 need only :meth:`RunReader.load_steps`; the cell figures (5-12) need
-the companion cells file (``load_cells(run_path)``, written by ``taichi-dem cells RUN.h5``).
-A run still in progress gives the figures of the load steps done so far.
-
-Per-step cell dicts (from :func:`taichi_dem.storage.cellfile.load_cells`) are read through
-:func:`cell_arrays`, which accepts the CellResult field names (``order``, ``area`` or
-``area_over_vg``, ``aspect_ratio``, ``members``/``member_offsets``, ``z``, ``c_mean``, ...).
+Several run files are the friction cases (labelled by mu, the ``mu`` column of the load-step
+table). Figures 2 and 4 need only the load-step table (:meth:`RunReader.load_steps`); the cell
+figures (5-12) need the companion cells file (``taichi-dem cells RUN.h5``), read as one
+:class:`~taichi_dem.analysis.results.LoadStepCells` per load step. Every statistic drawn is the
+one of :mod:`taichi_dem.analysis.stats` (distributions, per-step means), of
+:mod:`taichi_dem.analysis.cells` (cell polygons, shapes, eq. 2) or of
+:mod:`taichi_dem.analysis.ellipse_model` (Fig. 9 lines). A run still in progress gives the
+figures of the load steps done so far.
 
 Entry point: :func:`make_figures` (``viz/make_figures.py RUN.h5 [RUN2.h5 ...] --out DIR``).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["RunData", "load_run", "cell_arrays", "make_figures", "FIGURES", "size_fits",
-           "cell_polygons", "ellipse_of_polygon"]
+from taichi_dem.analysis.cells import cell_polygons, mean_order_of_z, polygon_shape
+from taichi_dem.analysis.ellipse_model import model_curves
+from taichi_dem.analysis.results import LoadStepCells, read_cells
+from taichi_dem.analysis.stats import aspect_distribution, order_distribution, volume_distribution
+from taichi_dem.pictures.render import render_snapshot, write_png
+from taichi_dem.storage.durable import atomic_write
+from taichi_dem.storage.reader import RunReader
+from taichi_dem.storage.snapshot import Snapshot
+
+__all__ = ["RunData", "load_run", "make_figures", "FIGURES"]
 
 
 def _mpl():
@@ -35,45 +44,45 @@ def _mpl():
 # ----------------------------------------------------------------------------- data
 @dataclass
 class RunData:
+    """One run file as the figures and the report read it.
+
+    steps: the load-step table {column: (S,) array} (:meth:`RunReader.load_steps`); config and
+    config_toml: the run's configuration; radius: disc radius R (m); version: run-file schema
+    version; cells: one :class:`LoadStepCells` per analysed load step, or None with the reason
+    in ``cells_error`` (no companion file yet).
+    """
+
     path: str
     steps: dict[str, np.ndarray]
     config: dict
+    config_toml: str
     radius: float
-    mu: float
-    version: Any = None
-    config_toml: str = ""
-    n_particles: int = 0
-    n_snapshots: int = 0
-    cells: list[dict] | None = None
+    version: int
+    n_particles: int
+    n_snapshots: int
+    cells: list[LoadStepCells] | None = None
     cells_error: str | None = None
     _snapshots: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n_steps(self) -> int:
+        return int(len(self.steps["index"]))
+
+    @property
+    def mu(self) -> float:
+        """Friction coefficient of the run (load-step table), nan before its first load step."""
+        return float(self.steps["mu"][0]) if self.n_steps else float("nan")
 
     @property
     def label(self) -> str:
         return f"μ = {self.mu:g}" if np.isfinite(self.mu) else os.path.basename(self.path)
 
-    @property
-    def n_steps(self) -> int:
-        return int(len(self.steps.get("index", [])))
-
-    def snapshot(self, i: int):
+    def snapshot(self, i: int) -> Snapshot:
         """Equilibrated snapshot of load step i (read on demand, cached)."""
         if i not in self._snapshots:
-            from taichi_dem.storage.reader import RunReader
             with RunReader(self.path) as run:
                 self._snapshots[i] = run.load_step_snapshot(i)
         return self._snapshots[i]
-
-
-def _mu_of(steps, config) -> float:
-    mu = steps.get("mu")
-    if mu is not None and len(mu):
-        return float(mu[0])
-    for sec in ("physics", "contact", "model"):
-        v = (config.get(sec) or {}).get("mu") if isinstance(config.get(sec), dict) else None
-        if v is not None:
-            return float(v)
-    return float("nan")
 
 
 def load_run(path: str, cells: bool = True) -> RunData:
@@ -82,66 +91,16 @@ def load_run(path: str, cells: bool = True) -> RunData:
     A missing cells companion file is not an error here: ``cells`` stays None and
     ``cells_error`` holds the MissingDataError message (naming ``taichi-dem cells RUN.h5``).
     """
-    from taichi_dem.storage.reader import RunReader
     with RunReader(path) as run:
-        steps = {k: np.asarray(v) for k, v in run.load_steps().items()}
-        rd = RunData(path=os.fspath(path), steps=steps, config=run.config, radius=run.radius,
-                     mu=_mu_of(steps, run.config), version=run.version,
-                     config_toml=getattr(run, "config_toml", ""),
-                     n_particles=int(run.n_particles), n_snapshots=int(run.n_snapshots))
+        rd = RunData(path=os.fspath(path), steps=run.load_steps(), config=run.config,
+                     config_toml=run.config_toml, radius=run.radius, version=run.version,
+                     n_particles=run.n_particles, n_snapshots=run.n_snapshots)
     if cells:
         try:
-            from taichi_dem.storage.cellfile import load_cells
-            rd.cells = list(load_cells(path))
+            rd.cells = read_cells(path)
         except FileNotFoundError as exc:  # MissingDataError is a FileNotFoundError
             rd.cells_error = str(exc)
-        except ImportError as exc:
-            rd.cells_error = f"cell analysis not available ({exc})"
     return rd
-
-
-def cell_arrays(d: dict, radius: float | None = None) -> dict[str, np.ndarray]:
-    """Per-cell arrays of one load step's cell dict: ``order``, ``v`` (= v_c / v_g),
-    ``ba`` (b/a), and scalars ``z``, ``c_mean`` (nan when absent)."""
-    def get(*names):
-        for n in names:
-            if n in d and d[n] is not None:
-                return d[n]
-        return None
-
-    order = np.asarray(get("order", "c"), dtype=np.float64).reshape(-1)
-    v = get("area_over_vg", "v_over_vg", "v_c_over_v_g")
-    if v is None:
-        area = get("area", "v_c")
-        r = get("radius") if get("radius") is not None else radius
-        v = np.asarray(area, dtype=np.float64) / (np.pi * float(r) ** 2) if area is not None \
-            else np.full(order.shape, np.nan)
-    ba = get("aspect_ratio", "b_over_a", "ba")
-    ba = np.asarray(ba, dtype=np.float64).reshape(-1) if ba is not None else \
-        np.full(order.shape, np.nan)
-    z = get("z", "z_pruned")
-    cm = get("c_mean")
-    return {"order": order, "v": np.asarray(v, dtype=np.float64).reshape(-1), "ba": ba,
-            "z": float(np.asarray(z)) if z is not None else float("nan"),
-            "c_mean": float(np.asarray(cm)) if cm is not None else
-            (float(order.mean()) if order.size else float("nan"))}
-
-
-def _step_index(d: dict, k: int) -> int:
-    for n in ("load_step", "index", "step_index"):
-        if n in d:
-            try:
-                return int(np.asarray(d[n]))
-            except (TypeError, ValueError):
-                pass
-    return k
-
-
-def _pressure(run: RunData, i: int) -> float:
-    p = run.steps.get("p")
-    if p is None or i >= len(p) or not np.isfinite(p[i]):
-        p = run.steps.get("p_ext")
-    return float(p[i]) if p is not None and i < len(p) else float("nan")
 
 
 def _choose_steps(n: int, k: int = 5) -> list[int]:
@@ -150,108 +109,18 @@ def _choose_steps(n: int, k: int = 5) -> list[int]:
     return sorted(set(np.round(np.linspace(0, n - 1, k)).astype(int).tolist()))
 
 
-# ----------------------------------------------------------------------------- geometry
-def cell_polygons(d: dict, position: np.ndarray, box) -> list[np.ndarray]:
-    """Unwrapped polygons (world coords) of a cell dict's member loops (minimum image along
-    the loop, starting from the first member's wrapped position)."""
-    members = np.asarray(d["members"], dtype=np.int64)
-    offs = np.asarray(d["member_offsets"], dtype=np.int64)
-    box = np.asarray(box, dtype=np.float64)
-    x = np.asarray(position, dtype=np.float64)
-    polys = []
-    for k in range(len(offs) - 1):
-        ids = members[offs[k]:offs[k + 1]]
-        p = x[ids]
-        dlt = np.diff(p, axis=0)
-        dlt -= box * np.round(dlt / box)
-        polys.append(np.vstack([p[:1], p[:1] + np.cumsum(dlt, axis=0)]))
-    return polys
-
-
-def ellipse_of_polygon(poly: np.ndarray) -> tuple[np.ndarray, float, float, float]:
-    """(centroid, a, b, angle) of the ellipse with the polygon's area and second-moment tensor.
-
-    For a uniform ellipse of semi-axes a >= b the second moment about the centroid is
-    ``A a^2 / 4`` along the major axis and ``A b^2 / 4`` along the minor one, so
-    ``a = 2 sqrt(lambda_max / A)``, ``b = 2 sqrt(lambda_min / A)``.
-    """
-    x, y = poly[:, 0], poly[:, 1]
-    x1, y1 = np.roll(x, -1), np.roll(y, -1)
-    cr = x * y1 - x1 * y
-    A = cr.sum() / 2
-    cx = ((x + x1) * cr).sum() / (6 * A)
-    cy = ((y + y1) * cr).sum() / (6 * A)
-    X, Y, X1, Y1 = x - cx, y - cy, x1 - cx, y1 - cy
-    c2 = X * Y1 - X1 * Y
-    Ixx = ((X * X + X * X1 + X1 * X1) * c2).sum() / 12   # ∫ x^2 dA
-    Iyy = ((Y * Y + Y * Y1 + Y1 * Y1) * c2).sum() / 12
-    Ixy = ((X * Y1 + 2 * X * Y + 2 * X1 * Y1 + X1 * Y) * c2).sum() / 24
-    M = np.array([[Ixx, Ixy], [Ixy, Iyy]]) * np.sign(A)
-    w, v = np.linalg.eigh(M)
-    A = abs(A)
-    a, b = 2 * np.sqrt(max(w[1], 0) / A), 2 * np.sqrt(max(w[0], 0) / A)
-    ang = float(np.arctan2(v[1, 1], v[0, 1]))
-    return np.array([cx, cy]), float(a), float(b), ang
-
-
-# ----------------------------------------------------------------------------- fits
-def size_fits(v: np.ndarray, vmin: float | None = None) -> dict[str, float]:
-    """Power law vs exponential for the tail of P(v_c/v_g), v >= vmin (default: the smallest
-    cell volume above the triangle, 0.6).  Maximum likelihood: power-law exponent
-    ``alpha = 1 + n / Σ ln(v/vmin)`` (continuous, Clauset et al.), exponential rate
-    ``lambda = 1 / mean(v - vmin)``; ``loglik_ratio`` = ℓ_pow − ℓ_exp per cell (> 0 favours the
-    power law) with the Vuong-normalised ``R_norm``."""
-    v = np.asarray(v, dtype=np.float64)
-    v = v[np.isfinite(v)]
-    vmin = 0.6 if vmin is None else vmin
-    t = v[v >= vmin]
-    n = t.size
-    if n < 5:
-        return {"n_tail": int(n), "vmin": vmin, "alpha": float("nan"), "lambda": float("nan"),
-                "loglik_ratio": float("nan"), "R_norm": float("nan"), "favoured": "n/a"}
-    s = np.log(t / vmin)
-    alpha = 1 + n / max(s.sum(), 1e-300)
-    lam = 1 / max((t - vmin).mean(), 1e-300)
-    lp = np.log((alpha - 1) / vmin) - alpha * s
-    le = np.log(lam) - lam * (t - vmin)
-    d = lp - le
-    r = d.mean()
-    sd = d.std()
-    rn = r * np.sqrt(n) / sd if sd > 0 else float("nan")
-    fav = "power law" if rn > 1.96 else "exponential" if rn < -1.96 else "undecided"
-    return {"n_tail": int(n), "vmin": float(vmin), "alpha": float(alpha), "lambda": float(lam),
-            "loglik_ratio": float(r), "R_norm": float(rn), "favoured": fav}
-
-
-def _ellipse_model_curve(c: np.ndarray, beta: float):
-    """v_c/v_g of the elliptical-polygon model (taichi_dem.analysis.ellipse_model), or None."""
-    try:
-        from taichi_dem.analysis import ellipse_model as em
-    except ImportError:
-        return None
-    for name in ("volume_ratio", "v_over_vg", "model_volume", "elliptical_polygon_volume",
-                 "cell_volume_ratio", "vc_over_vg"):
-        f = getattr(em, name, None)
-        if callable(f):
-            out = []
-            for ci in c:
-                try:
-                    out.append(float(np.asarray(f(int(ci), float(beta))).reshape(-1)[0]))
-                except Exception:
-                    out.append(np.nan)
-            return np.array(out)
-    return None
+def _per_step(run: RunData, steps=None) -> list[LoadStepCells]:
+    n = len(run.cells)
+    return [run.cells[i] for i in (_choose_steps(n) if steps is None else [s for s in steps if s < n])]
 
 
 # ----------------------------------------------------------------------------- figures
 def _save(fig, out_dir: str, name: str, pdf: bool) -> list[str]:
-    os.makedirs(out_dir, exist_ok=True)
     paths = []
     for ext in (("png", "pdf") if pdf else ("png",)):
         p = os.path.join(out_dir, f"{name}.{ext}")
-        tmp = p + ".tmp." + ext
-        fig.savefig(tmp, dpi=130 if ext == "png" else None, bbox_inches="tight")
-        os.replace(tmp, p)
+        atomic_write(p, lambda tmp: fig.savefig(tmp, format=ext, dpi=130 if ext == "png" else None,
+                                                bbox_inches="tight"))
         paths.append(p)
     _mpl().close(fig)
     return paths
@@ -269,8 +138,7 @@ def fig2_e_logp(runs, out_dir, pdf=True):
     plt = _mpl()
     fig, ax = plt.subplots(figsize=(5, 4))
     for r in runs:
-        p = np.array([_pressure(r, i) for i in range(r.n_steps)])
-        ax.semilogx(p, r.steps["e"], "o-", label=r.label)
+        ax.semilogx(r.steps["p"], r.steps["e"], "o-", label=r.label)
     ax.set_xlabel("pressure p (N/m)")
     ax.set_ylabel("void ratio e")
     ax.set_title("Fig. 2: e – log p")
@@ -284,9 +152,8 @@ def fig4_z_e(runs, out_dir, pdf=True):
     for k, r in enumerate(runs):
         col = f"C{k}"
         ax.plot(r.steps["e"], r.steps["z"], "o-", color=col, label=f"{r.label}, all discs")
-        if "z_without_rattlers" in r.steps:
-            ax.plot(r.steps["e"], r.steps["z_without_rattlers"], "s--", color=col, mfc="none",
-                    label=f"{r.label}, without rattlers")
+        ax.plot(r.steps["e"], r.steps["z_without_rattlers"], "s--", color=col, mfc="none",
+                label=f"{r.label}, without rattlers")
     ax.set_xlabel("void ratio e")
     ax.set_ylabel("mean coordination number z̄")
     ax.set_title("Fig. 4: z̄ versus e")
@@ -300,16 +167,14 @@ def fig5_c_z(runs, out_dir, pdf=True):
     fig, ax = plt.subplots(figsize=(5, 4))
     zs = []
     for k, r in enumerate(runs):
-        ca = [cell_arrays(d, r.radius) for d in r.cells]
-        z = np.array([c["z"] for c in ca])
-        cm = np.array([c["c_mean"] for c in ca])
+        z = np.array([st.z for st in r.cells])
         zs.append(z)
-        ax.plot(z, cm, "o", color=f"C{k}", label=r.label)
+        ax.plot(z, [st.c_mean for st in r.cells], "o", color=f"C{k}", label=r.label)
     zall = np.concatenate(zs)
     zall = zall[np.isfinite(zall)]
     if zall.size:
         zz = np.linspace(max(2.2, zall.min() - 0.2), zall.max() + 0.2, 100)
-        ax.plot(zz, 2 * zz / (zz - 2), "k-", lw=1, label="c̄ = 2z̄/(z̄ − 2)")
+        ax.plot(zz, mean_order_of_z(zz), "k-", lw=1, label="c̄ = 2z̄/(z̄ − 2)")
     ax.set_xlabel("mean coordination number z̄ (pruned contact graph)")
     ax.set_ylabel("mean cell order c̄")
     ax.set_title("Fig. 5: c̄ versus z̄")
@@ -317,61 +182,51 @@ def fig5_c_z(runs, out_dir, pdf=True):
     return _save(fig, out_dir, "fig05_c_z", pdf)
 
 
-def _per_step(run: RunData, steps=None):
-    n = len(run.cells)
-    idx = _choose_steps(n) if steps is None else [s for s in steps if s < n]
-    return [(i, _step_index(run.cells[i], i), cell_arrays(run.cells[i], run.radius))
-            for i in idx]
+def _step_curves(runs, steps, curve, plot: str):
+    """Figure with one curve per chosen load step of the first run with cells: ``curve(st)`` ->
+    (x, y), nothing drawn where x is empty; ``plot`` names the Axes method (plot, semilogy, ...).
+    Returns (that run, fig, ax)."""
+    plt = _mpl()
+    r = _need_cells(runs)[0]
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for st in _per_step(r, steps):
+        x, y = curve(st)
+        if len(x):
+            getattr(ax, plot)(x, y, "o-", ms=3, label=f"step {st.load_step + 1}")
+    return r, fig, ax
+
+
+def _finish(fig, ax, out_dir, name, pdf, xlabel, ylabel, title, legend_size=8) -> list[str]:
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=legend_size)
+    return _save(fig, out_dir, name, pdf)
 
 
 def fig7_pc(runs, out_dir, pdf=True, steps=None):
-    plt = _mpl()
-    r = _need_cells(runs)[0]
-    fig, ax = plt.subplots(figsize=(5, 4))
-    for i, s, ca in _per_step(r, steps):
-        c = ca["order"].astype(int)
-        if c.size == 0:
-            continue
-        cs = np.arange(3, c.max() + 1)
-        pc = np.array([(c == k).mean() for k in cs])
-        m = pc > 0
-        ax.semilogy(cs[m], pc[m], "o-", ms=3, label=f"step {s + 1}")
-    ax.set_xlabel("cell order c")
-    ax.set_ylabel("P(c)")
-    ax.set_title(f"Fig. 7: P(c), {r.label}")
-    ax.legend(fontsize=8)
-    return _save(fig, out_dir, "fig07_pc", pdf)
+    def curve(st):
+        pc = order_distribution(st.order)
+        return pc["c"], pc["P"]
 
-
-def _log_pdf(v, nb=20):
-    v = v[np.isfinite(v) & (v > 0)]
-    if v.size < 2:
-        return np.array([]), np.array([])
-    edges = np.logspace(np.log10(v.min() * 0.999), np.log10(v.max() * 1.001), nb + 1)
-    h, _ = np.histogram(v, edges)
-    dens = h / (v.size * np.diff(edges))
-    mid = np.sqrt(edges[1:] * edges[:-1])
-    m = h > 0
-    return mid[m], dens[m]
+    r, fig, ax = _step_curves(runs, steps, curve, "semilogy")
+    return _finish(fig, ax, out_dir, "fig07_pc", pdf, "cell order c", "P(c)",
+                   f"Fig. 7: P(c), {r.label}")
 
 
 def fig8_pv(runs, out_dir, pdf=True, steps=None):
-    plt = _mpl()
-    r = _need_cells(runs)[0]
-    fig, ax = plt.subplots(figsize=(5, 4))
-    for i, s, ca in _per_step(r, steps):
-        x, y = _log_pdf(ca["v"])
-        if x.size:
-            ax.loglog(x, y, "o-", ms=3, label=f"step {s + 1}")
+    def curve(st):
+        pv = volume_distribution(st.area_over_vg)
+        m = pv["count"] > 0
+        return pv["centers"][m], pv["density"][m]
+
+    r, fig, ax = _step_curves(runs, steps, curve, "loglog")
     xl = ax.get_xlim()
     if np.all(np.isfinite(xl)) and xl[0] > 0:
         xx = np.logspace(np.log10(max(xl[0], 1)), np.log10(xl[1]), 10)
         ax.loglog(xx, 0.5 * xx ** -2.0, "k--", lw=1, label="slope −2")
-    ax.set_xlabel("normalised cell volume v_c / v_g")
-    ax.set_ylabel("P(v_c / v_g)")
-    ax.set_title(f"Fig. 8: P(v_c/v_g), {r.label}")
-    ax.legend(fontsize=8)
-    return _save(fig, out_dir, "fig08_pv", pdf)
+    return _finish(fig, ax, out_dir, "fig08_pv", pdf, "normalised cell volume v_c / v_g",
+                   "P(v_c / v_g)", f"Fig. 8: P(v_c/v_g), {r.label}")
 
 
 def fig9_c_v(runs, out_dir, pdf=True, betas=(1.0, 0.75, 0.5, 0.3)):
@@ -379,22 +234,16 @@ def fig9_c_v(runs, out_dir, pdf=True, betas=(1.0, 0.75, 0.5, 0.3)):
     r = _need_cells(runs)[0]
     fig, ax = plt.subplots(figsize=(5, 4))
     cmax = 3
-    for i, s, ca in _per_step(r, range(len(r.cells))):
-        if ca["order"].size:
-            ax.plot(ca["order"], ca["v"], ".", ms=2, alpha=0.5, label=f"step {s + 1}")
-            cmax = max(cmax, int(ca["order"].max()))
+    for st in r.cells:
+        if st.n_cells:
+            ax.plot(st.order, st.area_over_vg, ".", ms=2, alpha=0.5, label=f"step {st.load_step + 1}")
+            cmax = max(cmax, int(st.order.max()))
     grid = np.array([3, 4, 5, 6, 7, 8, 10, 12, 14, 17, 20, 25, 30, 40, 50, 65, 80, 100])
     cs = grid[grid <= max(cmax, 4)]      # the model is solved per (c, beta): keep it sparse
-    model_drawn = False
-    for beta in betas:
-        y = _ellipse_model_curve(cs, beta)
-        if y is not None:
-            ax.plot(cs, y, "k--", lw=1, alpha=0.3 + 0.7 * beta)
-            ax.annotate(f"β={beta:g}", (cs[-1], y[-1]), fontsize=7)
-            model_drawn = True
-    if not model_drawn:
-        # the regular polygon (beta = 1) in closed form
-        ax.plot(cs, cs / np.tan(np.pi / cs) / np.pi, "k--", lw=1, label="regular polygon")
+    model = model_curves(cs, betas)
+    for beta, y in zip(model["beta"], model["v_over_vg"]):
+        ax.plot(cs, y, "k--", lw=1, alpha=0.3 + 0.7 * beta)
+        ax.annotate(f"β={beta:g}", (cs[-1], y[-1]), fontsize=7)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("cell order c")
@@ -405,20 +254,13 @@ def fig9_c_v(runs, out_dir, pdf=True, betas=(1.0, 0.75, 0.5, 0.3)):
 
 
 def fig11_pba(runs, out_dir, pdf=True, steps=None):
-    plt = _mpl()
-    r = _need_cells(runs)[0]
-    fig, ax = plt.subplots(figsize=(5, 4))
-    edges = np.linspace(0, 1, 21)
-    for i, s, ca in _per_step(r, steps):
-        ba = ca["ba"][np.isfinite(ca["ba"])]
-        if ba.size:
-            h, _ = np.histogram(ba, edges, density=True)
-            ax.plot(0.5 * (edges[1:] + edges[:-1]), h, "o-", ms=3, label=f"step {s + 1}")
-    ax.set_xlabel("cell aspect ratio b/a")
-    ax.set_ylabel("P(b/a)")
-    ax.set_title(f"Fig. 11: P(b/a), {r.label}")
-    ax.legend(fontsize=8)
-    return _save(fig, out_dir, "fig11_pba", pdf)
+    def curve(st):
+        pa = aspect_distribution(st.aspect_ratio)
+        return (pa["centers"], pa["density"]) if st.n_cells else ((), ())
+
+    r, fig, ax = _step_curves(runs, steps, curve, "plot")
+    return _finish(fig, ax, out_dir, "fig11_pba", pdf, "cell aspect ratio b/a", "P(b/a)",
+                   f"Fig. 11: P(b/a), {r.label}")
 
 
 def fig12_ba_p(runs, out_dir, pdf=True):
@@ -428,19 +270,14 @@ def fig12_ba_p(runs, out_dir, pdf=True):
     # all cells, and cells of order c >= 5 only: triangles (most cells in a cohesive packing)
     # are nearly equilateral whatever the load, so they dominate and mask the trend of the rest
     for k, r in enumerate(runs):
-        ps, ms, m5 = [], [], []
-        for j, d in enumerate(r.cells):
-            s = _step_index(d, j)
-            ca = cell_arrays(d, r.radius)
-            ps.append(_pressure(r, s))
-            ms.append(np.nanmean(ca["ba"]) if ca["ba"].size else np.nan)
-            big = ca["order"] >= 5
-            m5.append(np.nanmean(ca["ba"][big]) if big.any() else np.nan)
-        ax.semilogx(ps, ms, "o-", color=f"C{k}", label=f"{r.label}, all cells")
-        ax.semilogx(ps, m5, "s--", color=f"C{k}", label=f"{r.label}, c ≥ 5")
+        p = [st.p for st in r.cells]
+        ax.semilogx(p, [st.aspect_ratio_mean for st in r.cells], "o-", color=f"C{k}",
+                    label=f"{r.label}, all cells")
+        ax.semilogx(p, [st.aspect_ratio_mean_c5 for st in r.cells], "s--", color=f"C{k}",
+                    label=f"{r.label}, c ≥ 5")
     ax.set_xlabel("pressure p (N/m)")
     ax.set_ylabel("mean cell aspect ratio ⟨b/a⟩")
-    ax.set_title("Fig. 12: ⟨b/a⟩ versus p")
+    ax.set_title("Fig. 12: ⟨b/a⟩ versus p (cells holding a floating cluster excluded)")
     ax.legend()
     return _save(fig, out_dir, "fig12_ba_p", pdf)
 
@@ -459,13 +296,11 @@ def fig6_cells(runs, out_dir, pdf=True, steps=None, color_by="order", window=Non
     fig, axes = plt.subplots(1, len(steps), figsize=(5 * len(steps), 5), squeeze=False)
     R = r.radius
     for ax, i in zip(axes[0], steps):
-        d = r.cells[i]
-        s = _step_index(d, i)
-        snap = r.snapshot(s)
-        box = np.asarray(snap.state.box)
-        polys = cell_polygons(d, snap.state.position, box)
-        ca = cell_arrays(d, R)
-        val = ca["order"] if color_by == "order" else ca["v"]
+        st = r.cells[i]
+        snap = r.snapshot(st.load_step)
+        box = snap.state.box
+        polys = cell_polygons(st.members, st.member_offsets, snap.state.position, box)
+        val = st.order if color_by == "order" else st.area_over_vg
         w = window or (0.0, 0.0, min(60.0, box[0] / R), min(60.0, box[1] / R))
         x0, y0, ww, hh = (np.asarray(w, dtype=float) * R)
         # shift polygons by box vectors into the window when possible
@@ -498,7 +333,7 @@ def fig6_cells(runs, out_dir, pdf=True, steps=None, color_by="order", window=Non
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        ax.set_title(f"step {s + 1}, p = {_pressure(r, s):.3g} N/m")
+        ax.set_title(f"step {st.load_step + 1}, p = {st.p:.3g} N/m")
         fig.colorbar(pc, ax=ax, shrink=0.8,
                      label="cell order c" if color_by == "order" else "v_c / v_g")
     fig.suptitle(f"Fig. 6: cell structure, {r.label}")
@@ -510,17 +345,14 @@ def fig10_ellipses(runs, out_dir, pdf=True, orders=(4, 6, 8, 12, 20, 40)):
     plt = _mpl()
     from matplotlib.patches import Ellipse, Polygon
     r = _need_cells(runs)[0]
-    i = len(r.cells) - 1
-    d = r.cells[i]
-    s = _step_index(d, i)
-    snap = r.snapshot(s)
-    polys = cell_polygons(d, snap.state.position, snap.state.box)
-    ca = cell_arrays(d, r.radius)
+    st = r.cells[-1]
+    snap = r.snapshot(st.load_step)
+    polys = cell_polygons(st.members, st.member_offsets, snap.state.position, snap.state.box)
     chosen = []
     for c in orders:
-        ks = np.flatnonzero(ca["order"] >= c)
+        ks = np.flatnonzero(st.order >= c)
         if ks.size:
-            k = ks[np.argmin(ca["order"][ks])]
+            k = ks[np.argmin(st.order[ks])]
             if k not in chosen:
                 chosen.append(int(k))
     if not chosen:
@@ -529,11 +361,12 @@ def fig10_ellipses(runs, out_dir, pdf=True, orders=(4, 6, 8, 12, 20, 40)):
                              squeeze=False)
     for ax, k in zip(axes[0], chosen):
         p = polys[k]
-        c, a, b, ang = ellipse_of_polygon(p)
+        shape = polygon_shape(p)
+        a, b = shape["semi_axes"]
         ax.add_patch(Polygon(p, closed=True, fc="0.85", ec="k", lw=1))
         ax.plot(p[:, 0], p[:, 1], "k.", ms=4)
-        ax.add_patch(Ellipse(c, 2 * a, 2 * b, angle=np.degrees(ang), fc="none", ec="r",
-                             ls="--", lw=1.2))
+        ax.add_patch(Ellipse(shape["centroid"], 2 * a, 2 * b, angle=np.degrees(shape["orientation"]),
+                             fc="none", ec="r", ls="--", lw=1.2))
         lo, hi = p.min(axis=0), p.max(axis=0)
         m = 0.15 * (hi - lo).max() + r.radius
         ax.set_xlim(lo[0] - m, hi[0] + m)
@@ -541,25 +374,21 @@ def fig10_ellipses(runs, out_dir, pdf=True, orders=(4, 6, 8, 12, 20, 40)):
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
-        ax.set_title(f"c = {int(ca['order'][k])}, b/a = {b / a:.2f}", fontsize=9)
-    fig.suptitle(f"Fig. 10: cells and their ellipses (step {s + 1}, {r.label}; dashed red: "
-                 "ellipse with the same second-moment tensor)", fontsize=9)
+        ax.set_title(f"c = {int(st.order[k])}, b/a = {st.aspect_ratio[k]:.2f}", fontsize=9)
+    fig.suptitle(f"Fig. 10: cells and their ellipses (step {st.load_step + 1}, {r.label}; dashed "
+                 "red: ellipse with the same second-moment tensor)", fontsize=9)
     return _save(fig, out_dir, "fig10_ellipses", pdf)
 
 
 def fig3_frames(runs, out_dir, pdf=False, steps=None, size=900):
     """Force-chain frames (render.py) for chosen load steps, as one tiled PNG per step."""
-    from taichi_dem.pictures.render import render_snapshot, write_png
     r = runs[0]
-    n = r.n_steps
-    idx = _choose_steps(n, 4) if steps is None else [s for s in steps if s < n]
+    idx = _choose_steps(r.n_steps, 4) if steps is None else [s for s in steps if s < r.n_steps]
     paths = []
     for i in idx:
         img = render_snapshot(r.snapshot(i), r.radius, size=size,
                               caption=f"step {i + 1}, {r.label}")
-        p = os.path.join(out_dir, f"fig03_forces_step{i + 1:02d}.png")
-        os.makedirs(out_dir, exist_ok=True)
-        paths.append(write_png(p, img))
+        paths.append(write_png(os.path.join(out_dir, f"fig03_forces_step{i + 1:02d}.png"), img))
     return paths
 
 
@@ -596,7 +425,6 @@ def make_figures(paths_or_runs: Sequence, out_dir: str, pdf: bool = True,
 
 
 def main(argv: list[str] | None = None) -> int:
-    import argparse
     ap = argparse.ArgumentParser(description="The paper's figures from run files")
     ap.add_argument("run_files", nargs="+")
     ap.add_argument("--out", required=True, help="output directory")

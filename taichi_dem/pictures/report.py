@@ -2,9 +2,10 @@
 
 Contents: run metadata (config TOML, schema/package version, wall time, steps/s), a per-step
 table for each run (p, P*, e, z̄, c̄, ⟨b/a⟩ and the power-law vs exponential fit of
-P(v_c/v_g)), and every figure of :mod:`taichi_dem.pictures.figures` embedded as base64 PNG.  Cell
-columns and figures need the cells companion file (``taichi-dem cells RUN.h5``); without it the
-page says so and shows the rest.  The page is written atomically (temp file + os.replace).
+P(v_c/v_g), the one of :func:`taichi_dem.analysis.stats.cell_statistics`), and every figure of
+:mod:`taichi_dem.pictures.figures` embedded as base64 PNG.  Cell columns and figures need the
+cells companion file (``taichi-dem cells RUN.h5``); without it the page says so and shows the
+rest.  The page is written through :func:`taichi_dem.storage.durable.atomic_write`.
 """
 
 from __future__ import annotations
@@ -20,7 +21,10 @@ import time
 import numpy as np
 
 from taichi_dem import __version__
-from taichi_dem.pictures.figures import FIGURES, RunData, cell_arrays, load_run, make_figures, size_fits
+from taichi_dem.analysis.cells import mean_order_of_z
+from taichi_dem.analysis.stats import TAIL_XMIN
+from taichi_dem.pictures.figures import FIGURES, RunData, load_run, make_figures
+from taichi_dem.storage.durable import atomic_write
 
 _CSS = """body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em;color:#222}
 table{border-collapse:collapse;font-size:13px;margin:0.5em 0}
@@ -47,38 +51,25 @@ def _fmt(v, nd=4) -> str:
 
 
 def step_table(run: RunData) -> tuple[list[str], list[list]]:
-    """Header and rows of the per-step table of one run."""
+    """Header and rows of the per-step table of one run (cell columns empty for the load steps
+    without cells)."""
     head = ["step", "p_ext (N/m)", "p (N/m)", "P*", "e", "z̄ (all)", "z̄ (no rattlers)",
             "equilibrated", "c̄", "2z̄/(z̄−2)", "⟨b/a⟩", "cells", "α (power law)",
             "λ (exponential)", "LLR norm.", "preferred"]
     s = run.steps
-    cells = {}
-    for j, d in enumerate(run.cells or []):
-        cells[int(d.get("load_step", j))] = d
+    cells = {st.load_step: st for st in run.cells or []}
     rows = []
     for i in range(run.n_steps):
-        def col(name):
-            a = s.get(name)
-            return a[i] if a is not None and i < len(a) else None
-        row = [int(col("index")) + 1 if col("index") is not None else i + 1, col("p_ext"),
-               col("p"), col("P_star"), col("e"), col("z"), col("z_without_rattlers"),
-               "yes" if col("equilibrated") else "no"]
-        d = cells.get(int(col("index")) if col("index") is not None else i)
-        if d is None:
+        row = [int(s["index"][i]) + 1] + [s[c][i] for c in ("p_ext", "p", "P_star", "e", "z",
+                                                               "z_without_rattlers")]
+        row.append("yes" if s["equilibrated"][i] else "no")
+        st = cells.get(int(s["index"][i]))
+        if st is None:
             row += [None] * 8
         else:
-            ca = cell_arrays(d, run.radius)
-            z = ca["z"]
-            if "fit_alpha" in d:
-                fit = {"alpha": d.get("fit_alpha"), "lambda": d.get("fit_lam"),
-                       "R_norm": d.get("fit_llr_normalized"),
-                       "favoured": str(d.get("fit_preferred", "–")).replace("_", " ")}
-            else:
-                fit = size_fits(ca["v"])
-            ba = d.get("aspect_ratio_mean", np.nanmean(ca["ba"]) if ca["ba"].size else None)
-            row += [ca["c_mean"], 2 * z / (z - 2) if z and z > 2 else None, ba,
-                    int(ca["order"].size), fit["alpha"], fit["lambda"], fit["R_norm"],
-                    fit["favoured"]]
+            row += [st.c_mean, float(mean_order_of_z(st.z)), st.aspect_ratio_mean, st.n_cells,
+                    st.fit["alpha"], st.fit["lam"], st.fit["llr_normalized"],
+                    st.fit["preferred"].replace("_", " ")]
         rows.append(row)
     return head, rows
 
@@ -91,9 +82,9 @@ def _html_table(head, rows) -> str:
 
 def _metadata(run: RunData) -> str:
     s = run.steps
-    wall = float(np.nansum(s["wall_s"])) if "wall_s" in s and len(s["wall_s"]) else float("nan")
-    nsteps = float(np.nansum(s["steps"])) if "steps" in s and len(s["steps"]) else float("nan")
-    rate = nsteps / wall if wall and wall > 0 else float("nan")
+    wall = float(np.nansum(s["wall_s"]))
+    nsteps = float(np.nansum(s["steps"]))
+    rate = nsteps / wall if wall > 0 else float("nan")
     items = [("file", run.path), ("label", run.label), ("run-file schema version", run.version),
              ("particles", run.n_particles), ("disc radius R (m)", run.radius),
              ("load steps recorded", run.n_steps), ("snapshots", run.n_snapshots),
@@ -140,9 +131,12 @@ def build_report(paths: list[str], out: str, log=print) -> str:
                 parts.append(f"<p class='warn'>{html.escape(r.cells_error or 'no cells')}</p>")
             parts.append("<h3>Per load step</h3>")
             parts.append(_html_table(*step_table(r)))
-        parts.append("<p>Fits of P(v<sub>c</sub>/v<sub>g</sub>): maximum-likelihood power law "
-                     "(α) and exponential (λ) on the same tail, normalised log-likelihood "
-                     "ratio (&gt; 0 favours the power law).</p>")
+        parts.append("<p>Fits of P(v<sub>c</sub>/v<sub>g</sub>) on the tail v<sub>c</sub>/v<sub>g"
+                     f"</sub> ≥ {TAIL_XMIN:g} (cells holding a floating cluster excluded): "
+                     "maximum-likelihood power law (α) and shifted exponential (λ), Vuong's "
+                     "normalised log-likelihood ratio (&gt; 0 favours the power law); "
+                     "'preferred' names the model where the test's p-value is below 0.1, "
+                     "else 'undecided'.</p>")
         parts.append("<h2>Figures</h2>")
         for name in FIGURES:
             for p in figs.get(name, []):
@@ -153,12 +147,7 @@ def build_report(paths: list[str], out: str, log=print) -> str:
                                                        for m in msgs) + "</ul>")
         parts.append(f"<p>report built in {time.time() - t0:.1f} s</p></body></html>")
     text = "\n".join(parts)
-    d = os.path.dirname(os.path.abspath(out))
-    os.makedirs(d, exist_ok=True)
-    fd, tmpf = tempfile.mkstemp(prefix=".report.", suffix=".html", dir=d)
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        fh.write(text)
-    os.replace(tmpf, out)
+    atomic_write(out, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     return out
 
 

@@ -1,41 +1,35 @@
-"""Cells companion file ``RUN.cells.h5`` and the ``taichi-dem cells RUN.h5`` command.
+"""Cells companion file ``RUN.cells.h5``: the file format only (what is in it is computed by
+:mod:`taichi_dem.analysis.run_cells`).
 
 Layout (schema "taichi-dem-cells", version 1):
 
 * root attributes: ``schema``, ``version``, ``source`` (run file path), ``radius`` (m),
   ``n_load_steps`` (steps analysed: the ones recorded so far, so a run in progress works);
-* ``steps/step_NNNN`` (one group per load step, NNNN = load-step row): datasets ``order`` (F,),
-  ``area`` (F,) m^2, ``area_over_vg`` (F,), ``aspect_ratio`` (F,), ``orientation`` (F,) rad,
-  ``centroid`` (F,2) m, ``encloses_floating`` (F,) bool, ``members`` (sum c,),
-  ``member_offsets`` (F+1,); attributes: the :meth:`CellResult.summary` scalars, the volume fit
-  (``fit_*``, :func:`taichi_dem.analysis.stats.cell_statistics`) and the load-step row (``p_ext``,
-  ``P_star``, ``p``, ``e``, ``load_step`` index, ``snapshot``);
-* ``summary/<column>`` (S,) datasets: the same scalars, one row per analysed load step.
+* ``steps/step_NNNN`` (one group per analysed load step, NNNN = its position in the file): one
+  dataset per per-cell array and one attribute per scalar of that step;
+* ``summary/<name>`` (S,) datasets: every scalar, one row per analysed load step.
 
-The file is written to a temporary name and moved into place, so readers never see half a file.
+Scalars are Python or numpy ints, floats, bools or strings; every step has the same scalar names.
+The file is written through :func:`taichi_dem.storage.durable.atomic_write`, so readers never see
+half a file.
 """
 
 from __future__ import annotations
 
-import json
-import math
 import os
 from pathlib import Path
+from typing import Mapping, Sequence
 
 import h5py
 import numpy as np
 
-from taichi_dem.analysis.cells import find_cells
-from taichi_dem.analysis.stats import cell_statistics
+from taichi_dem.storage.durable import atomic_write
 
-__all__ = ["MissingDataError", "cells_path", "analyse_run", "write_cells_file", "load_cells",
-           "cells_command", "SCHEMA", "VERSION"]
+__all__ = ["MissingDataError", "cells_path", "write_cells_file", "load_cells", "SCHEMA", "VERSION"]
 
 SCHEMA = "taichi-dem-cells"
 VERSION = 1
-_ROW_KEYS = ("p_ext", "P_star", "p", "e", "mu")
-_ARRAYS = ("order", "area", "area_over_vg", "aspect_ratio", "orientation", "centroid",
-           "encloses_floating", "members", "member_offsets")
+_SCALAR_TYPES = (int, float, bool, str, np.integer, np.floating, np.bool_)
 
 
 class MissingDataError(FileNotFoundError):
@@ -49,62 +43,46 @@ def cells_path(run_path: str | os.PathLike) -> Path:
     return p.with_name(stem + ".cells.h5")
 
 
-def _open_run(run_path: str):
-    from taichi_dem.storage.reader import RunReader   # lazy: h5py SWMR reader owned by snapshot.py
-    return RunReader(run_path)
+def _check_steps(steps: Sequence[tuple[Mapping, Mapping]]) -> None:
+    """Same scalar names in every step, scalars of a storable type: ValueError otherwise."""
+    names = list(steps[0][0]) if steps else []
+    for k, (scalars, _) in enumerate(steps):
+        if list(scalars) != names:
+            raise ValueError(f"steps[{k}]: scalar names {sorted(scalars)} differ from step 0's "
+                             f"{sorted(names)}; every step must have the same scalars")
+        for name, v in scalars.items():
+            if not isinstance(v, _SCALAR_TYPES):
+                raise ValueError(f"steps[{k}]: scalar {name!r} is {v!r} ({type(v).__name__}); "
+                                 "allowed: int, float, bool or str")
 
 
-def analyse_run(run_path: str) -> tuple[float, list[dict]]:
-    """Cells of every recorded load step's equilibrated snapshot.
+def _write(tmp: Path, source: str, radius: float, steps) -> None:
+    with h5py.File(tmp, "w") as f:
+        f.attrs.update({"schema": SCHEMA, "version": VERSION, "source": source,
+                        "radius": float(radius), "n_load_steps": len(steps)})
+        g = f.create_group("steps")
+        for k, (scalars, arrays) in enumerate(steps):
+            sg = g.create_group(f"step_{k:04d}")
+            for name, arr in arrays.items():
+                sg.create_dataset(name, data=np.asarray(arr))
+            sg.attrs.update(scalars)
+        tab = f.create_group("summary")
+        for c in (steps[0][0] if steps else ()):
+            vals = [scalars[c] for scalars, _ in steps]
+            data = np.array(vals, dtype=h5py.string_dtype()) if isinstance(vals[0], str) else np.array(vals)
+            tab.create_dataset(c, data=data)
 
-    Returns (radius m, [ {"summary": dict of scalars, "arrays": dict of arrays} per step ]).
+
+def write_cells_file(path: str | os.PathLike, source: str | os.PathLike, radius: float,
+                     steps: Sequence[tuple[Mapping, Mapping]]) -> Path:
+    """Write the companion file ``path`` atomically.
+
+    source: the run file analysed; radius: disc radius R (m); steps: one (scalars, arrays) pair
+    per analysed load step, scalars {name: int | float | bool | str}, arrays {name: array}.
+    Raises ValueError (naming the step and the scalar) before writing anything.
     """
-    if not Path(run_path).exists():
-        raise FileNotFoundError(f"run file {run_path} does not exist")
-    with _open_run(run_path) as run:
-        radius = float(run.radius)
-        rows = run.load_steps()
-        n = int(np.asarray(rows["index"]).shape[0]) if "index" in rows else 0
-        out = []
-        for i in range(n):
-            snap = run.load_step_snapshot(i)
-            res = find_cells(snap.state.position, snap.state.box, snap.contacts.pairs, radius=radius)
-            s = res.summary()
-            s.update(cell_statistics(res))
-            s["load_step"] = int(rows["index"][i])
-            s["snapshot"] = int(rows["snapshot"][i]) if "snapshot" in rows else -1
-            for k in _ROW_KEYS:
-                if k in rows:
-                    s[k] = float(rows[k][i])
-            arrays = {k: getattr(res, k) for k in _ARRAYS}
-            out.append({"summary": s, "arrays": arrays})
-    return radius, out
-
-
-def write_cells_file(path: Path, run_path: str, radius: float, steps: list[dict]) -> Path:
-    """Write the companion file atomically (temporary file + os.replace)."""
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs.update({"schema": SCHEMA, "version": VERSION, "source": str(run_path),
-                            "radius": radius, "n_load_steps": len(steps)})
-            g = f.create_group("steps")
-            for k, st in enumerate(steps):
-                sg = g.create_group(f"step_{k:04d}")
-                for name, arr in st["arrays"].items():
-                    sg.create_dataset(name, data=np.asarray(arr))
-                sg.attrs.update(st["summary"])
-            tab = f.create_group("summary")
-            cols = list(steps[0]["summary"]) if steps else []
-            for c in cols:
-                vals = [st["summary"][c] for st in steps]
-                data = np.array(vals, dtype=h5py.string_dtype()) if isinstance(vals[0], str) else np.array(vals)
-                tab.create_dataset(c, data=data)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    _check_steps(steps)
+    return atomic_write(path, lambda tmp: _write(tmp, str(source), radius, steps))
 
 
 def _py(v):
@@ -116,9 +94,11 @@ def _py(v):
 
 
 def load_cells(run_path: str | os.PathLike) -> list[dict]:
-    """Per-load-step dicts (summary scalars + per-cell arrays) from ``RUN.cells.h5``.
+    """Per-load-step dicts (the scalars and the per-cell arrays of each step, in file order)
+    of the companion file of ``run_path``.
 
-    Raises MissingDataError when the companion file is missing, ValueError for a wrong schema.
+    Raises MissingDataError when the companion file is missing, ValueError for a wrong schema or
+    version.
     """
     path = cells_path(run_path)
     if not path.exists():
@@ -135,34 +115,3 @@ def load_cells(run_path: str | os.PathLike) -> list[dict]:
             d.update({k: g[k][()] for k in g})
             out.append(d)
     return out
-
-
-def _json_safe(v):
-    v = _py(v)
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
-
-
-def cells_command(run_path: str, as_json: bool, out: str | None) -> int:
-    """``taichi-dem cells RUN.h5 [--json] [--out F]``: analyse, write the companion file, report.
-
-    Prints one JSON object per load step with ``--json`` (non-finite numbers as null), else a
-    short table. Returns the exit status 0.
-    """
-    radius, steps = analyse_run(run_path)
-    path = Path(out) if out else cells_path(run_path)
-    write_cells_file(path, run_path, radius, steps)
-    if as_json:
-        for st in steps:
-            print(json.dumps({k: _json_safe(v) for k, v in st["summary"].items()}))
-    else:
-        cols = ("load_step", "p_ext", "n_cells", "z", "c_mean", "euler", "area_residual_rel",
-                "non_disc_faces", "aspect_ratio_mean", "fit_alpha", "fit_preferred")
-        print(" ".join(f"{c:>14}" for c in cols))
-        for st in steps:
-            s = st["summary"]
-            print(" ".join(f"{s.get(c, float('nan')):>14.6g}" if not isinstance(s.get(c), str)
-                           else f"{s[c]:>14}" for c in cols))
-        print(f"wrote {path} ({len(steps)} load steps)")
-    return 0
