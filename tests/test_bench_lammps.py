@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from taichi_dem.tools import bench_lammps
+from taichi_dem.tools.scenes import relaxed_scene
 from taichi_dem import config
 from taichi_dem.engine import model
 from taichi_dem.engine.forces import dlvo_force_np
@@ -63,8 +64,6 @@ def test_inputs_hold_the_scene_and_the_laws(tmp_path):
 def test_lammps_sees_the_same_pressure(tmp_path):
     """The relaxed bench scene (small), box still: the starting pressure (kinetic + virial) in
     LAMMPS equals ours to 1e-4 (LAMMPS resamples the table in r^2 with splines)."""
-    from taichi_dem.tools.bench import relaxed_scene
-
     sim = relaxed_scene(n=400, relax=3000)
     sim.set_servo(None)
     sim.set_rate((0.0, 0.0))

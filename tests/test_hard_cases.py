@@ -9,7 +9,7 @@ import pytest
 
 from taichi_dem import config
 from taichi_dem.engine import model
-from taichi_dem.tools.bench import dense_scene
+from taichi_dem.tools.scenes import dense_scene
 from taichi_dem.engine.controller import rate_cap
 from taichi_dem.protocol.initial import random_loose
 from taichi_dem.engine.simulation import Simulation, SimulationError

@@ -12,6 +12,7 @@ import pytest
 from taichi_dem.pictures import render as R
 from taichi_dem.state import Contacts, State
 from taichi_dem.storage.snapshot import Snapshot
+from taichi_dem.tools.bench_render import bench_packing, bench_render
 
 RED = np.array(R.FORCE_COMPRESSIVE)
 DISC = np.array(R.DISC_FILL)
@@ -143,7 +144,7 @@ def test_write_png_is_atomic(tmp_path, monkeypatch):
 
 
 def _snap(n=40, seed=0):
-    pos, r, box, pr, fn, br = R.bench_packing(n=n, n_contacts=2 * n, seed=seed, radius=1.0)
+    pos, r, box, pr, fn, br = bench_packing(n=n, n_contacts=2 * n, seed=seed, radius=1.0)
     n = len(pos)
     state = State(pos, np.zeros((n, 2)), np.zeros(n), box, np.zeros(2))
     return Snapshot(state, Contacts(pr, fn, np.zeros(len(pr)), br)), r
@@ -217,7 +218,7 @@ def test_make_animation_gif(tmp_path, capsys):
 
 
 def test_bench_render_small():
-    res = R.bench_render(json=True, n=400, n_contacts=800, size=300, repeats=1)
+    res = bench_render(n=400, n_contacts=800, size=300, repeats=1)
     assert res[0]["renderer"] == "numpy" and res[0]["ms_per_frame"] > 0
     assert abs(res[0]["n"] - 400) <= 10 and res[0]["contacts"] == 800
 

@@ -1,7 +1,7 @@
 """Offscreen force-chain frames (paper Fig. 3) and the live frame writer.
 
 The renderer is a vectorised numpy rasteriser (no Taichi, no display, no matplotlib).  For
-9000 discs / 18000 contacts at 1600x1600 on 2 CPU cores (``python -m taichi_dem.pictures.render``):
+9000 discs / 18000 contacts at 1600x1600 on 2 CPU cores (``python -m taichi_dem.tools.bench_render``):
 numpy ~90 ms/frame (+ ~60 ms PNG encode and atomic write), matplotlib Agg ~230 ms, PIL
 ImageDraw ~56 ms but with integer line widths only and no periodic images (it would need
 extra shifted draws).  numpy was kept: exact sub-pixel widths, periodic wrap for free, no
@@ -32,14 +32,18 @@ it ("line width 1 px = X nN").
 from __future__ import annotations
 
 import glob
-import json as _json
+import io
 import os
 import sys
-import tempfile
 import time
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from taichi_dem.geometry import minimum_image
+from taichi_dem.storage.durable import atomic_write, atomic_write_bytes
+from taichi_dem.storage.snapshot import Snapshot
 
 LEGEND_HEIGHT = 24
 
@@ -254,24 +258,14 @@ _FONT = None
 
 
 def _legend_strip(text: str, width: int) -> np.ndarray:
-    """A (LEGEND_HEIGHT, width, 3) white strip with ``text`` (PIL default font)."""
+    """A (LEGEND_HEIGHT, width, 3) white strip with ``text`` in matplotlib's DejaVu Sans, which
+    has the Greek letters of the captions (mu)."""
     global _FONT
-    strip = np.full((LEGEND_HEIGHT, width, 3), 255, dtype=np.uint8)
-    try:
-        from PIL import Image, ImageDraw, ImageFont
-    except ImportError:  # pragma: no cover - pillow ships with matplotlib
-        return strip
     if _FONT is None:
-        try:  # matplotlib's DejaVu Sans has the Greek letters of the captions (mu)
-            import matplotlib
-            _FONT = ImageFont.truetype(os.path.join(matplotlib.get_data_path(), "fonts", "ttf",
-                                                    "DejaVuSans.ttf"), 14)
-        except (ImportError, OSError):
-            try:
-                _FONT = ImageFont.load_default(size=14)
-            except TypeError:  # old pillow
-                _FONT = ImageFont.load_default()
-    im = Image.fromarray(strip)
+        import matplotlib
+        _FONT = ImageFont.truetype(os.path.join(matplotlib.get_data_path(), "fonts", "ttf",
+                                                "DejaVuSans.ttf"), 14)
+    im = Image.fromarray(np.full((LEGEND_HEIGHT, width, 3), 255, dtype=np.uint8))
     ImageDraw.Draw(im).text((4, 4), text, fill=(0, 0, 0), font=_FONT)
     out = np.asarray(im).copy()
     out[0, :, :] = 0  # separator line
@@ -340,8 +334,7 @@ def render_frame(position, radius, box, pairs, normal_force, branch=None, size: 
         force_scale = fmax / max_width if fmax > 0 else 1.0
     if len(pairs):
         if branch is None:
-            d = position[pairs[:, 1]] - position[pairs[:, 0]]
-            branch = d - box * np.round(d / box)
+            branch = minimum_image(position[pairs[:, 1]] - position[pairs[:, 0]], box)
         branch = np.asarray(branch, dtype=np.float64).reshape(-1, 2)
         p0 = world_to_pixel(position[pairs[:, 0]], box, size)
         p1 = p0 + branch * np.array([sx, -sy])
@@ -359,7 +352,7 @@ def render_frame(position, radius, box, pairs, normal_force, branch=None, size: 
     return img
 
 
-def render_snapshot(snap: Any, radius, size: int = 1600, **kw) -> np.ndarray:
+def render_snapshot(snap: Snapshot, radius, size: int = 1600, **kw) -> np.ndarray:
     """:func:`render_frame` of a :class:`~taichi_dem.storage.snapshot.Snapshot`."""
     c = snap.contacts
     return render_frame(snap.state.position, radius, snap.state.box, c.pairs, c.normal_force,
@@ -368,40 +361,16 @@ def render_snapshot(snap: Any, radius, size: int = 1600, **kw) -> np.ndarray:
 
 def png_bytes(image: np.ndarray, compress_level: int = 1) -> bytes:
     """PNG encoding of an (H, W, 3) uint8 image (PIL, fast zlib level by default)."""
-    import io
-    from PIL import Image
     buf = io.BytesIO()
     Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(
         buf, format="PNG", compress_level=compress_level)
     return buf.getvalue()
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes, fsync: bool = False) -> str:
-    """Write ``data`` to ``path`` atomically: a temp file in the same directory, then
-    ``os.replace`` — a concurrent reader sees the old file or the new one, never a part."""
-    path = os.fspath(path)
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=d)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            if fsync:
-                fh.flush()
-                os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
-
-
 def write_png(path: str | os.PathLike, image: np.ndarray, fsync: bool = False) -> str:
-    """Write ``image`` as PNG atomically (temp file in the same directory, then os.replace)."""
-    return atomic_write_bytes(path, png_bytes(image), fsync=fsync)
+    """Write ``image`` as PNG atomically (:func:`taichi_dem.storage.durable.atomic_write_bytes`);
+    returns the path as a string."""
+    return os.fspath(atomic_write_bytes(path, png_bytes(image), fsync=fsync))
 
 
 class FrameWriter:
@@ -413,7 +382,7 @@ class FrameWriter:
     disables ``maybe_write``.  ``radius`` is the disc radius (m) used for every frame.
     """
 
-    def __init__(self, out_dir, every: int = 1000, size: int = 1600, radius: float | None = None,
+    def __init__(self, out_dir, every: int = 1000, size: int = 1600, *, radius: float,
                  **render_kw):
         self.out_dir = os.fspath(out_dir)
         self.frames_dir = os.path.join(self.out_dir, "frames")
@@ -425,20 +394,11 @@ class FrameWriter:
         self.n_written = 0
         self.render_s = 0.0
 
-    def _radius(self, snap):
-        r = self.radius
-        if r is None:
-            r = getattr(snap, "radius", None)
-        if r is None:
-            raise ValueError("FrameWriter needs radius= (or a snapshot with .radius)")
-        return r
-
     def _write(self, filename: str, snap, caption: str = "") -> str:
         t0 = time.perf_counter()
-        img = render_snapshot(snap, self._radius(snap), size=self.size,
-                              caption=caption, **self.render_kw)
+        img = render_snapshot(snap, self.radius, size=self.size, caption=caption, **self.render_kw)
         data = png_bytes(img)
-        path = atomic_write_bytes(os.path.join(self.frames_dir, filename), data)
+        path = os.fspath(atomic_write_bytes(os.path.join(self.frames_dir, filename), data))
         atomic_write_bytes(os.path.join(self.frames_dir, "latest.png"), data)
         self.render_s += time.perf_counter() - t0
         self.n_written += 1
@@ -476,9 +436,8 @@ def make_animation(out_dir, fps: float = 10.0, max_frames: int = 400,
     step = max(1, int(np.ceil(max(h0, w0) / gif_size)))
     small = [np.ascontiguousarray(im[::step, ::step]) for im in imgs]
     gif = os.path.join(os.fspath(out_dir), "animation.gif")
-    tmp = gif + ".tmp.gif"
-    iio.imwrite(tmp, np.stack(small), extension=".gif", duration=1000.0 / fps, loop=0)
-    os.replace(tmp, gif)
+    atomic_write(gif, lambda tmp: iio.imwrite(tmp, np.stack(small), extension=".gif",
+                                              duration=1000.0 / fps, loop=0), suffix=".gif")
     result["gif"] = gif
     try:
         import imageio_ffmpeg  # noqa: F401
@@ -490,129 +449,9 @@ def make_animation(out_dir, fps: float = 10.0, max_frames: int = 400,
     # even dimensions for yuv420p
     ev = [np.ascontiguousarray(im[: h0 - h0 % 2, : w0 - w0 % 2]) for im in imgs]
     try:
-        iio.imwrite(mp4, np.stack(ev), plugin="FFMPEG", fps=fps)
+        atomic_write(mp4, lambda tmp: iio.imwrite(tmp, np.stack(ev), plugin="FFMPEG", fps=fps),
+                     suffix=".mp4")
         result["mp4"] = mp4
     except Exception as exc:  # pragma: no cover - depends on the ffmpeg build
         print(f"make_animation: MP4 failed ({exc}); GIF written", file=sys.stderr)
     return result
-
-
-# ----------------------------------------------------------------------------- benchmark
-def bench_packing(n: int = 9000, n_contacts: int = 18000, seed: int = 0, radius: float = 1e-6):
-    """Seeded dense packing for benchmarks: ``taichi_dem.analysis.packings.jammed_packing`` (about n
-    discs), its contacts randomly subsampled to at most ``n_contacts``, log-normal forces (5 %
-    tensile).  Returns ``(position, radius, box, pairs, normal_force, branch)``.
-    """
-    rng = np.random.default_rng(seed)
-    try:
-        from taichi_dem.analysis.packings import jammed_packing
-        # 3 % vacancies: ask for n / 0.97 sites to get about n discs
-        pos, box, pr, _ = jammed_packing(int(round(n / 0.97)), seed=seed, radius=radius)
-    except ImportError:  # pragma: no cover - packings is part of the package
-        nx = int(round(np.sqrt(n * 2 / np.sqrt(3))))
-        ny = int(np.ceil(n / nx))
-        ny += ny % 2
-        a = 2 * radius * 1.02
-        box = np.array([nx * a, ny * a * np.sqrt(3) / 2])
-        i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
-        pos = np.stack([(i + 0.5 * (j % 2)) * a, j * a * np.sqrt(3) / 2], -1).reshape(-1, 2)
-        pos = (pos[rng.permutation(len(pos))[:n]] + rng.normal(scale=0.02 * radius,
-                                                               size=(n, 2))) % box
-        from scipy.spatial import cKDTree
-        pr = cKDTree(pos, boxsize=box).query_pairs(a * 1.1, output_type="ndarray")
-    pr = np.sort(pr, axis=1)
-    if len(pr) > n_contacts:
-        pr = pr[np.sort(rng.choice(len(pr), n_contacts, replace=False))]
-    d = pos[pr[:, 1]] - pos[pr[:, 0]]
-    br = d - box * np.round(d / box)
-    fn = rng.lognormal(mean=np.log(1e-8), sigma=0.8, size=len(pr))
-    fn[rng.random(len(pr)) < 0.05] *= -0.2
-    return pos, radius, box, pr, fn, br
-
-
-def _render_mpl(position, radius, box, pairs, fn, branch, size=1600):
-    """Candidate: matplotlib Agg (EllipseCollection + LineCollection), for the benchmark."""
-    import matplotlib
-    matplotlib.use("Agg")
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.collections import EllipseCollection, LineCollection
-    from matplotlib.figure import Figure
-    h, w, sx, sy = _scales(box, size)
-    fig = Figure(figsize=(w / 100, h / 100), dpi=100)
-    canvas = FigureCanvasAgg(fig)
-    ax = fig.add_axes((0, 0, 1, 1))
-    ax.set_xlim(0, box[0])
-    ax.set_ylim(0, box[1])
-    ax.axis("off")
-    d = 2 * radius
-    ax.add_collection(EllipseCollection(d, d, 0, units="xy", offsets=position,
-                                        offset_transform=ax.transData,
-                                        facecolors=[(0.8, 0.8, 0.8)], edgecolors="0.45",
-                                        linewidths=0.5))
-    p0 = position[pairs[:, 0]]
-    segs = np.stack([p0, p0 + branch], axis=1)
-    lw = np.abs(fn) / np.abs(fn).max() * 0.6 * radius * sx * 0.72  # px -> pt
-    ax.add_collection(LineCollection(segs, linewidths=np.maximum(lw, 0.7), colors="red"))
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
-
-
-def _render_pil(position, radius, box, pairs, fn, branch, size=1600):
-    """Candidate: PIL ImageDraw, one call per disc / line (no periodic images), for the bench."""
-    from PIL import Image, ImageDraw
-    h, w, sx, sy = _scales(box, size)
-    im = Image.new("RGB", (w, h), BACKGROUND)
-    dr = ImageDraw.Draw(im)
-    c = world_to_pixel(position, box, size)
-    r = radius * sx
-    for x, y in c.tolist():
-        dr.ellipse((x - r, y - r, x + r, y + r), fill=DISC_FILL, outline=DISC_RIM)
-    p0 = c[pairs[:, 0]]
-    p1 = p0 + branch * np.array([sx, -sy])
-    lw = np.maximum(1, np.round(np.abs(fn) / np.abs(fn).max() * 0.6 * r)).astype(int)
-    for (x0, y0), (x1, y1), wd in zip(p0.tolist(), p1.tolist(), lw.tolist()):
-        dr.line((x0, y0, x1, y1), fill=FORCE_COMPRESSIVE, width=wd)
-    return np.asarray(im)
-
-
-def bench_render(json: bool = False, n: int = 9000, n_contacts: int = 18000, size: int = 1600,
-                 repeats: int = 3, candidates: Sequence[str] = ("numpy",)) -> list[dict]:
-    """Time one ``n``-disc frame at ``size`` px (mean of ``repeats`` after one warm-up).
-
-    ``candidates`` from ``numpy`` (the renderer used), ``matplotlib``, ``pil``; ``png`` adds the
-    PNG encode + atomic write of the numpy frame.  Prints one line (or JSON object) each.
-    """
-    pos, r, box, pr, fn, br = bench_packing(n, n_contacts)
-    funcs = {
-        "numpy": lambda: render_frame(pos, r, box, pr, fn, br, size=size),
-        "matplotlib": lambda: _render_mpl(pos, r, box, pr, fn, br, size=size),
-        "pil": lambda: _render_pil(pos, r, box, pr, fn, br, size=size),
-    }
-    results = []
-    for name in candidates:
-        if name == "png":
-            img = funcs["numpy"]()
-            d = tempfile.mkdtemp()
-            f = lambda: write_png(os.path.join(d, "latest.png"), img)  # noqa: E731
-        else:
-            f = funcs[name]
-        f()
-        t0 = time.perf_counter()
-        for _ in range(repeats):
-            f()
-        dt = (time.perf_counter() - t0) / repeats
-        rec = {"what": "render", "renderer": name, "n": int(len(pos)),
-               "contacts": int(len(pr)), "size": int(size), "ms_per_frame": round(dt * 1e3, 1),
-               "repeats": int(repeats)}
-        results.append(rec)
-        if json:
-            print(_json.dumps(rec))
-        else:
-            print(f"render {name:10s} n={rec['n']} contacts={rec['contacts']} "
-                  f"{size}x{size}: {rec['ms_per_frame']:.1f} ms/frame")
-    return results
-
-
-if __name__ == "__main__":  # python -m taichi_dem.pictures.render
-    bench_render(json="--json" in sys.argv,
-                 candidates=("numpy", "png", "matplotlib", "pil"))

@@ -26,10 +26,11 @@ import tracemalloc
 
 import numpy as np
 
-from taichi_dem.analysis.cells import _half_edges, find_cells, prune
+from taichi_dem.analysis.cells import find_cells, prune
 from taichi_dem.analysis.packings import jammed_packing
+from taichi_dem.geometry import minimum_image
 
-__all__ = ["bench_cells", "networkx_faces"]
+__all__ = ["bench_cells", "networkx_faces", "format_row"]
 
 
 def networkx_faces(position: np.ndarray, box: np.ndarray, pairs: np.ndarray) -> int:
@@ -37,7 +38,10 @@ def networkx_faces(position: np.ndarray, box: np.ndarray, pairs: np.ndarray) -> 
     import networkx as nx   # bench extra, imported lazily
 
     pk = pairs[prune(pairs, len(position))]
-    origin, target, d, _ = _half_edges(pk, position, box)
+    d = minimum_image(position[pk[:, 1]] - position[pk[:, 0]], box)   # both half-edges per edge:
+    origin = np.concatenate([pk[:, 0], pk[:, 1]])                      # a->b and b->a (branch -d)
+    target = np.concatenate([pk[:, 1], pk[:, 0]])
+    d = np.concatenate([d, -d])
     ang = np.arctan2(d[:, 1], d[:, 0])
     srt = np.lexsort((ang, origin))
     g = nx.PlanarEmbedding()
@@ -89,9 +93,9 @@ def _time(fn, repeat: int) -> float:
     return best
 
 
-def bench_cells(json: bool = False, sizes=(9000, 144000), repeat: int = 3, nx_max: int = 144000,
+def bench_cells(sizes=(9000, 144000), repeat: int = 3, nx_max: int = 144000,
                 seed: int = 0) -> list[dict]:
-    """Time find_cells and the networkx route; returns one dict per size (and prints them)."""
+    """Time find_cells and the networkx route; returns one dict per size."""
     rows = []
     for n in sizes:
         x, box, pairs, r = jammed_packing(n, seed=seed)
@@ -101,8 +105,8 @@ def bench_cells(json: bool = False, sizes=(9000, 144000), repeat: int = 3, nx_ma
         find_cells(x, box, pairs, radius=r)
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
-        row = {"n_discs": int(len(x)), "n_contacts": int(len(pairs)), "n_cells": res.n_cells,
-               "faces": res.F, "find_cells_s": t_cells, "find_cells_peak_MiB": peak / 2**20,
+        row = {"what": "cells", "n_discs": int(len(x)), "n_contacts": int(len(pairs)),
+               "n_cells": res.n_cells, "faces": res.F, "find_cells_s": t_cells, "find_cells_peak_MiB": peak / 2**20,
                "networkx_s": None, "networkx_faces": None, "speedup": None}
         if n <= nx_max:
             try:
@@ -115,11 +119,12 @@ def bench_cells(json: bool = False, sizes=(9000, 144000), repeat: int = 3, nx_ma
             except ImportError:
                 pass
         rows.append(row)
-        if json:
-            print(_json.dumps(row))
-        else:
-            print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
     return rows
+
+
+def format_row(row: dict) -> str:
+    """One human-readable line ``key=value, ...`` of a :func:`bench_cells` row."""
+    return ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items())
 
 
 def main(argv=None) -> int:
@@ -129,7 +134,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--nx-max", type=int, default=144000, help="skip networkx above this size")
     a = ap.parse_args(argv)
-    bench_cells(a.json, sizes=a.sizes, repeat=a.repeat, nx_max=a.nx_max)
+    for row in bench_cells(sizes=a.sizes, repeat=a.repeat, nx_max=a.nx_max):
+        print(_json.dumps(row) if a.json else format_row(row))
     return 0
 
 

@@ -30,6 +30,8 @@ import tempfile
 
 import numpy as np
 
+from taichi_dem.tools.scenes import relaxed_scene
+
 _LOOP = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms")
 
 
@@ -117,8 +119,6 @@ def bench_lammps(n: int = 9000, ranks=(1, 2), steps: int = 2000, warmup: int = 2
     if lmp is None:
         raise RuntimeError("LAMMPS not found: install it (Debian: apt-get install lammps) so "
                            "that `lmp` is on the PATH")
-    from taichi_dem.tools.bench import relaxed_scene
-
     sim = relaxed_scene(n, relax)
     state = sim.state(history=False)
     pressure = sim.pressure()  # N/m, the same state: a check that both codes see the same forces
