@@ -1,0 +1,10 @@
+"""Analysis layer: granular cells and their statistics, pure numpy/scipy (no Taichi).
+
+* ``cells`` — :func:`find_cells` (faces of the contact graph on the torus) -> ``CellResult``;
+  single-polygon shape, cell polygons, eq. 2 (c = 2z/(z - 2)).
+* ``stats`` — distributions P(c), P(v_c/v_g), P(b/a), means, power-law / exponential tail fits.
+* ``ellipse_model`` — equal-sided c-gons inscribed in an ellipse (Fig. 9 lines).
+* ``results`` — ``LoadStepCells``, the typed per-load-step result the figures and report read.
+* ``run_cells`` — the cells of every load step of a run file, written to ``RUN.cells.h5``.
+* ``packings`` — seeded lattices and random test packings with their contact pairs.
+"""

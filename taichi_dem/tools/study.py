@@ -1,4 +1,4 @@
-"""``taichi-dem study``: speed against error of the numerical knobs (tracker issue 6).
+"""``taichi-dem study``: speed against error of the numerical knobs.
 
 Every knob is varied **one at a time** from the defaults of ``config.py`` on the full oedometer
 program at reduced N (fixed seed, mu = 0.5 and 10). Each setting is compared with a tight
@@ -26,15 +26,23 @@ the test (N = 100, 2 load steps from a denser start, mu = 0.5, 2 settings per kn
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import json
 import math
 import multiprocessing as mp
 import os
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from taichi_dem.analysis.cells import find_cells
+from taichi_dem.analysis.stats import order_distribution
+from taichi_dem.config import Config
+from taichi_dem.storage.reader import RunReader
 
 R_DEFAULT = 5.0e-9
 
@@ -76,8 +84,6 @@ COLUMNS = ["name", "knob", "value", "is_default", "role", "mu", "seed", "n", "ok
 
 # ----------------------------------------------------------------------------- settings
 def _default_value(knob: str):
-    from taichi_dem.config import Config
-
     sec, key, _, _ = KNOBS[knob]
     v = getattr(getattr(Config(), sec), key)
     return v / R_DEFAULT if knob == "dlvo_cutoff_R" else v
@@ -94,8 +100,6 @@ def _overrides(values: dict) -> dict:
 
 def base_config(n: int, mu: float, quick: bool, seed: int = 1):
     """The study's scene: the default config at N discs (no output, render off)."""
-    from taichi_dem.config import Config
-
     cfg = Config().replace(
         system={"n": n, "seed": seed}, physics={"friction": mu},
         output={"render": False, "snapshot_every": 0, "frame_every": 0},
@@ -144,9 +148,6 @@ def _cost_guess(s: dict) -> float:
 
 # ----------------------------------------------------------------------------- one run
 def _cell_stats(snap, radius):
-    from taichi_dem.analysis.cells import find_cells
-    from taichi_dem.analysis.stats import order_distribution
-
     res = find_cells(snap.state.position, snap.state.box, snap.contacts.pairs, radius=radius)
     pc = order_distribution(res.order)
     return res.z, res.c_mean, {int(c): float(p) for c, p in zip(pc["c"], pc["P"])}
@@ -154,13 +155,8 @@ def _cell_stats(snap, radius):
 
 def run_setting(spec: dict) -> dict:
     """Run one setting of the oedometer program; returns its per-load-step measurements."""
-    import contextlib
-    import io
-    import tempfile
-
-    from taichi_dem.engine import backend
+    from taichi_dem.engine import backend   # imports Taichi: lazy
     from taichi_dem.protocol.oedometer import Oedometer
-    from taichi_dem.storage.reader import RunReader
 
     cfg = base_config(spec["n"], spec["mu"], spec["quick"], spec["seed"])
     if spec["over"]:
@@ -197,8 +193,7 @@ def run_setting(spec: dict) -> dict:
 # ----------------------------------------------------------------------------- micro errors
 def micro_errors(dt_safety: float) -> dict:
     """Two-disc errors at one dt_safety: restitution, delta0, undamped energy drift per second."""
-    from taichi_dem.engine import backend
-    from taichi_dem.config import Config
+    from taichi_dem.engine import backend   # imports Taichi: lazy
     from taichi_dem.engine.simulation import Simulation
 
     backend.init("cpu", 1, "f64")
