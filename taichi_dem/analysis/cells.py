@@ -457,7 +457,7 @@ def find_cells(position, box, pairs, radius=None) -> CellResult:
     sel = he_cell >= 0
     order = np.bincount(he_cell[sel], minlength=n_cells).astype(np.int64)
     c_area = area[is_cell]
-    off, tensor, ratio, theta, _ = _shape(c_area, first[is_cell], second[is_cell])
+    off, tensor, ratio, theta = _shape(c_area, first[is_cell], second[is_cell])[:4]
     root_pos = x[origin[root[is_cell]]]
     centroid = np.mod(root_pos + off, b)
     centroid[centroid >= b] = 0.0
