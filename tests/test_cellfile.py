@@ -11,7 +11,9 @@ from taichi_dem.analysis.cells import find_cells
 from taichi_dem.cli import cells_command
 from taichi_dem.protocol.table import LOAD_STEP_COLUMNS
 from taichi_dem.state import Contacts, State
-from taichi_dem.storage.cellfile import MissingDataError, cells_path, load_cells
+from taichi_dem.analysis.results import read_cells
+from taichi_dem.pictures.figures import load_run
+from taichi_dem.storage.cellfile import MissingDataError, cells_path, load_cells, write_cells_file
 from taichi_dem.storage.snapshot import Snapshot
 from taichi_dem.storage.writer import RunWriter
 
@@ -23,18 +25,18 @@ def _snap(x, box, pairs, k):
                     kind="load_step", load_step=k)
 
 
-def _row(i, snap):
-    row = {c: 0.0 for c in LOAD_STEP_COLUMNS}
+def _row(i, snap, columns=LOAD_STEP_COLUMNS):
+    row = {c: 0.0 for c in columns}
     row.update(index=i, snapshot=snap, p_ext=10.0 * (i + 1), equilibrated=1, steps=10)
     return row
 
 
-def _write_run(path, packings, finish=True):
+def _write_run(path, packings, finish=True, columns=LOAD_STEP_COLUMNS):
     n = len(packings[0][0])
-    w = RunWriter(path, {"physics": {"radius": 1.0}}, "", n, [], LOAD_STEP_COLUMNS)
+    w = RunWriter(path, {"physics": {"radius": 1.0}}, "", n, [], columns)
     for k, (x, box, pairs, _) in enumerate(packings):
         w.write_snapshot(_snap(x, box, pairs, k))
-        w.write_load_step(_row(k, k))
+        w.write_load_step(_row(k, k, columns))
     if finish:
         w.close()
     return w
@@ -112,3 +114,24 @@ def test_missing_cells_file_names_command(tmp_path):
     assert isinstance(e.value, FileNotFoundError)
     with pytest.raises(FileNotFoundError, match="does not exist"):
         cells_command(str(run), as_json=False, out=None)
+
+
+def test_bad_input_is_named_before_anything_is_written(tmp_path):
+    run = tmp_path / "nomu.h5"
+    _write_run(run, _packs()[:1], columns={c: v for c, v in LOAD_STEP_COLUMNS.items() if c != "mu"})
+    with pytest.raises(ValueError, match=r"no column \['mu'\]"):
+        cells_command(str(run), as_json=False, out=None)
+    assert not cells_path(run).exists()
+    with pytest.raises(ValueError, match=r"no column \['mu'\]"):   # the figures' reader too
+        load_run(run)
+    out = tmp_path / "x.cells.h5"
+    with pytest.raises(ValueError, match=r"steps\[1\]: scalar names \['b'\] differ"):
+        write_cells_file(out, run, 1.0, [({"a": 1}, {}), ({"b": 1}, {})])
+    with pytest.raises(ValueError, match=r"steps\[0\]: scalar 'a' is \[1\] \(list\)"):
+        write_cells_file(out, run, 1.0, [({"a": [1]}, {})])
+    assert not out.exists()
+    # a cells file whose steps are not LoadStepCells records: read_cells names the keys
+    write_cells_file(cells_path(run), run, 1.0, [({"z": 4.0, "extra": 1}, {"order": np.array([3])})])
+    with pytest.raises(ValueError, match=r"step 0: missing \['load_step', .*'fit_\*'\], "
+                                         r"unexpected \['extra'\]"):
+        read_cells(run)

@@ -1,6 +1,6 @@
 """Granular cells: faces of the contact graph of a doubly periodic disc packing (pure numpy/scipy).
 
-A *cell* is the smallest loop of discs in contact (paper §3; docs/physics.md, "Cells"). The contact
+A *cell* is the smallest loop of discs in contact (paper §3; docs/physics.md §5, "Cells"). The contact
 graph (edges join the centres of touching discs) is embedded on the torus of the periodic box
 by its rotation system: around every disc the contacts are ordered by the angle of the
 minimum-image branch vector, and a face is traced by always turning to the next edge in that

@@ -21,11 +21,17 @@ __all__ = ["analyse_run", "write_run_cells"]
 def analyse_run(run_path: str | os.PathLike) -> tuple[float, list[LoadStepCells]]:
     """(disc radius R in m, one :class:`LoadStepCells` per recorded load step) of a run file.
 
-    Raises FileNotFoundError when the run file does not exist.
+    Raises FileNotFoundError when the run file does not exist, ValueError when its load-step
+    table lacks a column kept with the cells (index, snapshot, ROW_COLUMNS).
     """
     if not Path(run_path).exists():
         raise FileNotFoundError(f"run file {run_path} does not exist")
+    need = ("index", "snapshot", *ROW_COLUMNS)
     with RunReader(run_path) as run:
+        missing = [c for c in need if c not in run.columns]
+        if missing:
+            raise ValueError(f"{run_path}: the load-step table has no column {missing}; the cells "
+                             f"keep {list(need)}")
         radius = run.radius
         rows = run.load_steps()
         out = []

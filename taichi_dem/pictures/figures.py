@@ -31,7 +31,11 @@ from taichi_dem.storage.durable import atomic_write
 from taichi_dem.storage.reader import RunReader
 from taichi_dem.storage.snapshot import Snapshot
 
-__all__ = ["RunData", "load_run", "make_figures", "FIGURES"]
+__all__ = ["RunData", "load_run", "make_figures", "FIGURES", "STEP_COLUMNS"]
+
+# the load-step table columns the figures and the report read
+STEP_COLUMNS = ("index", "p_ext", "P_star", "p", "e", "z", "z_without_rattlers", "equilibrated",
+                "steps", "wall_s", "mu")
 
 
 def _mpl():
@@ -90,8 +94,13 @@ def load_run(path: str, cells: bool = True) -> RunData:
 
     A missing cells companion file is not an error here: ``cells`` stays None and
     ``cells_error`` holds the MissingDataError message (naming ``taichi-dem cells RUN.h5``).
+    Raises ValueError when the load-step table lacks one of :data:`STEP_COLUMNS`.
     """
     with RunReader(path) as run:
+        missing = [c for c in STEP_COLUMNS if c not in run.columns]
+        if missing:
+            raise ValueError(f"{path}: the load-step table has no column {missing}; the figures "
+                             f"and the report read {list(STEP_COLUMNS)}")
         rd = RunData(path=os.fspath(path), steps=run.load_steps(), config=run.config,
                      config_toml=run.config_toml, radius=run.radius, version=run.version,
                      n_particles=run.n_particles, n_snapshots=run.n_snapshots)

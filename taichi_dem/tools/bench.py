@@ -1,10 +1,8 @@
 """``taichi-dem bench``: engine speed on a dense cohesive packing (a measurement, not a test).
 
-The scene (:mod:`taichi_dem.tools.scenes`): N discs (paper parameters, DLVO on, mu = 0.5) on a triangular lattice of spacing
-0.98 * 2R with random vacancies to a packing fraction of 0.8 and a small jitter, relaxed under
-the stress servo at P* = 0.32 for ``relax`` steps (not timed, once). Each measurement loads the
-relaxed state (with its tangential history) into a fresh Simulation for one (threads, kernel)
-setting and times ``steps`` steps (best of ``repeat``) after a warm-up that also triggers every
+The scene (:mod:`taichi_dem.tools.scenes`) is relaxed under the stress servo at P* = 0.32 for
+``relax`` steps (not timed, once). Each measurement loads the relaxed state (with its tangential
+history) into a fresh Simulation for one (threads, kernel) setting and times ``steps`` steps (best of ``repeat``) after a warm-up that also triggers every
 kernel compilation. The compile time is the wall time of the first call (JIT; Taichi's offline
 cache makes later runs faster). ``--what lammps`` runs the same relaxed scene in LAMMPS
 (``bench_lammps.py``); ``--what cells`` and ``--what render`` run :mod:`.bench_cells` and
