@@ -440,8 +440,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-pdf", action="store_true")
     ap.add_argument("--only", nargs="*", default=None, choices=list(FIGURES))
     a = ap.parse_args(argv)
-    res = make_figures(a.run_files, a.out, pdf=not a.no_pdf, which=a.only,
-                       log=lambda m: print(m, file=sys.stderr))
+    try:
+        res = make_figures(a.run_files, a.out, pdf=not a.no_pdf, which=a.only,
+                           log=lambda m: print(m, file=sys.stderr))
+    except (ValueError, FileNotFoundError) as exc:   # a run file that is not one: no traceback
+        print(f"make_figures: error: {exc}", file=sys.stderr)
+        return 2
     for k, v in res.items():
         print(k, " ".join(v))
     return 0 if res else 1
