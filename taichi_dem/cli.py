@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -58,6 +59,40 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _run(args) -> int:
+    """``taichi-dem run CONFIG --out DIR [--resume | --overwrite] [--quiet] [--no-render]``."""
+    from taichi_dem import config as config_mod
+    from taichi_dem.engine.simulation import SimulationError
+    from taichi_dem.protocol.oedometer import RUN_FILE, Oedometer
+
+    if args.resume and args.overwrite:
+        raise ValueError("--resume and --overwrite exclude each other")
+    mode = "resume" if args.resume else "overwrite" if args.overwrite else "new"
+    path = Path(args.config)
+    cfg = config_mod.load(path)  # validated even with --resume (the run file's own is used)
+    text = None
+    if mode != "resume":
+        text = path.read_text()
+        overrides = {k: v for k, v in (("arch", args.arch), ("threads", args.threads)) if v}
+        if overrides:
+            cfg = cfg.replace(backend=overrides)
+    job = Oedometer(cfg, args.out, mode=mode, quiet=args.quiet, render=not args.no_render,
+                    config_toml=text)
+    try:
+        rows = job.run()
+    except SimulationError as exc:
+        print(f"taichi-dem run: {exc}", file=sys.stderr)
+        return 3
+    if job.render:
+        from taichi_dem.pictures.postprocess import post_process
+        post_process(args.out, RUN_FILE, quiet=args.quiet)
+    if not args.quiet:
+        bad = [r["index"] for r in rows if not r["equilibrated"]]
+        print(f"done: {len(rows)} load steps in {args.out}/{RUN_FILE}"
+              + (f"; NOT equilibrated: load steps {bad}" if bad else ""), file=sys.stderr)
+    return 0
+
+
 def _summary(path: str, as_json: bool) -> int:
     """``taichi-dem summary RUN.h5 [--json]``: the load-step table (works on a live run)."""
     from taichi_dem.protocol.table import summary_json, summary_text
@@ -102,8 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "run":
-            from taichi_dem.protocol.oedometer import run_command
-            return run_command(args)
+            return _run(args)
         if args.command == "bench":
             from taichi_dem.tools.bench import bench_command
             return bench_command(args)

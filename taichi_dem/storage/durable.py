@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Callable
 
@@ -28,11 +28,18 @@ def fsync_path(path: str | os.PathLike) -> None:
 
 
 def temp_path(path: str | os.PathLike, tag: str = "tmp") -> Path:
-    """A new empty temporary file ``.NAME.XXXX.TAG.tmp`` beside ``path`` (same directory)."""
+    """A new empty temporary file ``.NAME.XXXX.TAG.tmp`` beside ``path`` (same directory),
+    created with mode 0666 less the umask, so the file that replaces ``path`` has the
+    permissions of any other file the user creates (``mkstemp`` would make it 0600)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".{tag}.tmp", dir=path.parent)
-    os.close(fd)
-    return Path(tmp)
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.{tag}.tmp"
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+            return tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"cannot create a temporary file beside {path}")
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[Path], object], *, fsync: bool = False,
