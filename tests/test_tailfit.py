@@ -161,6 +161,8 @@ def test_too_few_points_and_bad_input():
         T.tail_fit([np.nan, 2.0])
     with pytest.raises(ValueError, match="n_boot"):
         T.tail_fit(np.arange(1.0, 100.0), n_boot=-1)
+    with pytest.raises(ValueError, match="xmin"):
+        T.tail_fit(np.arange(1.0, 100.0), xmin=-1.0)
     with pytest.raises(ValueError, match="min_tail"):
         T.fit_power_law(np.arange(1.0, 100.0), min_tail=1)
 

@@ -3,15 +3,15 @@ for the cell-volume distribution P(v_c/v_g) of the paper's Fig. 8 (continuous da
 
 1. Fit (CSN §3): p(x) = (alpha - 1)/x_min (x/x_min)^-alpha on x >= x_min, alpha by maximum
    likelihood, alpha = 1 + n_tail / sum ln(x/x_min) (CSN eq. 3.1), standard error
-   (alpha - 1)/sqrt(n_tail) (eq. 3.2); x_min minimises the Kolmogorov-Smirnov distance
-   D = max_x |S(x) - P(x)| between the tail's empirical and fitted CDFs (eq. 3.9) over the
+   (alpha - 1)/sqrt(n_tail); x_min minimises the Kolmogorov-Smirnov distance
+   D = max_x |S(x) - P(x)| between the tail's empirical and fitted CDFs over the
    candidates: every distinct sample value that leaves at least ``min_tail`` points (and is not
    the largest), thinned to at most ``max_candidates`` evenly spaced in rank.
 2. Goodness of fit (CSN §4.1): semi-parametric bootstrap. Each synthetic set has n points, each
    drawn with probability n_tail/n from the fitted power law and otherwise uniformly from the
    empirical body x < x_min; it is refitted by the same procedure (x_min search included) and
    p_gof is the fraction of synthetic KS distances >= the observed one. Resolution
-   +-1/sqrt(n_boot) (CSN eq. 4.1 ties the accuracy eps to n_boot = eps^-2 / 4). CSN rule: the
+   about +-1/sqrt(n_boot) (CSN §4.1: n_boot >= eps^-2 / 4 for an accuracy eps). CSN rule: the
    power law is ruled out when p_gof < 0.1.
 3. Alternatives on the same tail x >= x_min (CSN §5), each by maximum likelihood:
    exponential p = lam exp(-lam (x - x_min)) (lam = 1/mean(x - x_min)); lognormal truncated at
@@ -20,9 +20,8 @@ for the cell-volume distribution P(v_c/v_g) of the paper's Fig. 8 (continuous da
    alpha' any real; the power law is its lam' = 0 case). Log-likelihood ratio R = sum_i
    (ln p_pl(x_i) - ln p_alt(x_i)) (R > 0 favours the power law), normalised R/(s sqrt n) with s
    the standard deviation of the pointwise differences. p-value: Vuong's two-sided
-   erfc(|R| / (s sqrt(2n))) for the non-nested exponential and lognormal (CSN eq. 5.5);
-   chi-square with one degree of freedom, erfc(sqrt(|R|)), for the nested cutoff (CSN §5, and
-   Appendix C). Verdict at ``significance`` (0.1): "power_law" when R > 0 and p < significance,
+   erfc(|R| / (s sqrt(2n))) for the non-nested exponential and lognormal (CSN §5);
+   chi-square with one degree of freedom, erfc(sqrt(|R|)), for the nested cutoff (CSN §5). Verdict at ``significance`` (0.1): "power_law" when R > 0 and p < significance,
    the alternative when R < 0 and p < significance, else "undecided". The nested test can only
    ever favour the cutoff; the power law is also the sigma -> inf, mu = -(alpha - 1) sigma^2
    limit of the truncated lognormal, so at the lognormal's maximum likelihood R <= 0 too (R ~ 0,
@@ -132,11 +131,13 @@ def _sample(x) -> np.ndarray:
     return np.sort(v)
 
 
-def _check_options(min_tail, max_candidates, n_boot, significance) -> None:
+def _check_options(min_tail, max_candidates, xmin, n_boot=0, significance=0.1) -> None:
     if int(min_tail) != min_tail or min_tail < 2:
         raise ValueError(f"min_tail: {min_tail!r}; must be an integer >= 2")
     if int(max_candidates) != max_candidates or max_candidates < 1:
         raise ValueError(f"max_candidates: {max_candidates!r}; must be an integer >= 1")
+    if xmin is not None and not (np.isfinite(xmin) and xmin > 0):
+        raise ValueError(f"xmin: {xmin!r}; must be None (search) or a finite number > 0")
     if int(n_boot) != n_boot or n_boot < 0:
         raise ValueError(f"n_boot: {n_boot!r}; must be an integer >= 0 (0 skips the bootstrap)")
     if not 0.0 < significance < 1.0:
@@ -204,7 +205,7 @@ def fit_power_law(x, xmin: float | None = None, min_tail: int = 50,
     xmin: None searches it by minimum KS distance; a number fixes it (units of x). Returns None
     when fewer than ``min_tail`` points lie above every candidate (or the fixed xmin).
     """
-    _check_options(min_tail, max_candidates, 0, 0.5)
+    _check_options(min_tail, max_candidates, xmin)
     return _fit_sorted(_sample(x), xmin, int(min_tail), int(max_candidates))
 
 
@@ -251,7 +252,7 @@ def _normaliser(logw, ystar: float, slope: float, curv: float, stats):
 
     def integral(f):
         core = sum(integrate.quad(f, a, b, epsabs=0.0, epsrel=1e-12, limit=200)[0] for a, b in near)
-        tol = 1e-15 * abs(core)                        # the far pieces are below e^-40 of the core
+        tol = 1e-15 * abs(core)      # absolute: a far piece that vanishes needs no relative accuracy
         return core + sum(integrate.quad(f, a, b, epsabs=tol, epsrel=1e-12, limit=200)[0] for a, b in far)
 
     z = integral(weight)
@@ -310,9 +311,10 @@ def _fit_lognormal(t: np.ndarray, xmin: float, alpha_pl: float):
 
 
 def _fit_cutoff(t: np.ndarray, xmin: float, alpha_pl: float, ll_pl: np.ndarray):
-    """Power law with exponential cutoff, MLE of (alpha', z = lam' x_min): alpha', lam' and the
-    pointwise ln p (n,). The negative log-likelihood is convex in (alpha', z) (exponential family);
-    when the optimum is the z -> 0 boundary the power law itself is returned (lam' = 0)."""
+    """Power law with exponential cutoff, MLE of (alpha', z = lam' x_min) over |alpha'| <= 50,
+    1e-12 <= z <= 1e8: alpha', lam' and the pointwise ln p (n,). The negative log-likelihood is
+    convex in (alpha', z) (exponential family); when the optimum is the z -> 0 boundary the power
+    law itself is returned (lam' = 0)."""
     u = t / xmin
     y1, u1 = float(np.mean(np.log(u))), float(np.mean(u - 1.0))
 
@@ -368,7 +370,7 @@ def tail_fit(x, xmin: float | None = None, min_tail: int = 50, max_candidates: i
     Returns a :class:`TailFit`; preferred = "insufficient_data" (all numbers nan) when no
     admissible tail exists. Raises ValueError for a non-positive or non-finite sample or options.
     """
-    _check_options(min_tail, max_candidates, n_boot, significance)
+    _check_options(min_tail, max_candidates, xmin, n_boot, significance)
     v = _sample(x)
     fit = _fit_sorted(v, xmin, int(min_tail), int(max_candidates))
     if fit is None:
