@@ -20,8 +20,11 @@ def minimum_image(d, box) -> np.ndarray:
 
 
 def wrap(position, box) -> np.ndarray:
-    """Positions (..., 2) m wrapped into [0, Lx) x [0, Ly)."""
-    return np.mod(np.asarray(position, dtype=np.float64), np.asarray(box, dtype=np.float64))
+    """Positions (..., 2) m wrapped into [0, Lx) x [0, Ly) strictly (as ``cKDTree(boxsize=box)``
+    requires): ``np.mod`` rounds a tiny negative coordinate up to exactly L, which becomes 0."""
+    box = np.asarray(box, dtype=np.float64)
+    p = np.mod(np.asarray(position, dtype=np.float64), box)
+    return np.where(p >= box, 0.0, p)
 
 
 def unit_tangent(d) -> np.ndarray:

@@ -7,7 +7,7 @@ from taichi_dem.analysis import packings as P
 from taichi_dem.analysis.cells import find_cells
 from taichi_dem.analysis.ellipse_model import inscribed_polygon
 from taichi_dem.analysis.shape import ba_by_order, cell_ellipses, cell_vertices, vertex_ellipses
-from taichi_dem.geometry import unwrap_loop
+from taichi_dem.geometry import unwrap_loop, wrap
 
 
 def _rot(theta):
@@ -141,7 +141,7 @@ def test_cell_vertices_equal_unwrap_loop_and_shape_is_periodic():
         np.testing.assert_array_equal(v[res.member_offsets[k]:res.member_offsets[k + 1]],
                                       unwrap_loop(x[res.cell_members(k)], box))
     e = cell_ellipses(x, box, res.members, res.member_offsets)
-    shifted = cell_ellipses(P.wrap(x + [0.5 * box[0], 0.3 * box[1]], box), box, res.members, res.member_offsets)
+    shifted = cell_ellipses(wrap(x + [0.5 * box[0], 0.3 * box[1]], box), box, res.members, res.member_offsets)
     np.testing.assert_allclose(shifted.aspect_ratio, e.aspect_ratio, rtol=1e-9)
     np.testing.assert_allclose(shifted.a, e.a, rtol=1e-9)
     d = np.abs(np.mod(shifted.centre - e.centre - [0.5 * box[0], 0.3 * box[1]] + box / 2, box) - box / 2)

@@ -7,6 +7,7 @@ from shapely.geometry import Point
 from shapely.geometry import box as rectangle
 from shapely.ops import unary_union
 
+from taichi_dem.geometry import wrap
 from taichi_dem.analysis import packings as P
 from taichi_dem.analysis.union_area import overlapping_pairs, union_area, void_ratio_union
 
@@ -119,7 +120,7 @@ def test_translation_invariance_and_upper_bound():
     r = 1.08                                                   # enlarged: overlapping, percolating
     a = union_area(x, box, r)
     for shift in ([0.5, 0.0], [3.3, -7.1], [box[0] / 2, box[1] / 3]):
-        assert union_area(P.wrap(x + shift, box), box, r) == pytest.approx(a, rel=1e-12)
+        assert union_area(wrap(x + shift, box), box, r) == pytest.approx(a, rel=1e-12)
     assert a < x.shape[0] * np.pi * r * r
     e_union = void_ratio_union(x, box, r)
     e_naive = (box.prod() - x.shape[0] * np.pi * r * r) / (x.shape[0] * np.pi * r * r)

@@ -12,20 +12,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from taichi_dem import geometry
+from taichi_dem.geometry import wrap
 
 __all__ = ["contact_pairs", "triangular_lattice", "square_lattice", "honeycomb_lattice",
-           "jammed_packing", "loose_packing", "wrap"]
-
-
-def wrap(position: np.ndarray, box) -> np.ndarray:
-    """Positions (N,2) wrapped into [0, Lx) x [0, Ly) strictly, as ``cKDTree(boxsize=box)``
-    requires: :func:`taichi_dem.geometry.wrap`, with the coordinates that ``np.mod`` rounds up to
-    exactly L (tiny negative inputs) set to 0."""
-    b = np.asarray(box, dtype=np.float64)
-    p = geometry.wrap(position, b)
-    p[p >= b] = 0.0
-    return p
+           "jammed_packing", "loose_packing"]
 
 
 def contact_pairs(position, box, radius: float, tol: float = 1e-9) -> np.ndarray:
