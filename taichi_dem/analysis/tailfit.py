@@ -52,7 +52,7 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy import integrate, optimize, special
+from scipy import integrate, optimize
 
 __all__ = ["PowerLawFit", "TailFit", "fit_power_law", "tail_fit", "volume_over_bond", "ALTERNATIVES"]
 
