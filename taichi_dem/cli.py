@@ -1,4 +1,4 @@
-"""Command line interface: ``taichi-dem run | bench | summary | cells | report | study``.
+"""Command line interface: ``taichi-dem run | bench | summary | cells | report | study | export``.
 
 Each sub-command parses its arguments here and calls one function of the module that owns the
 concept; heavy modules are imported lazily so ``taichi-dem --help`` is fast.
@@ -49,6 +49,15 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("run_files", nargs="+")
     rep.add_argument("--out", required=True, help="REPORT.html")
 
+    e = sub.add_parser("export", help="write snapshots for OVITO (gsd, xyz), ParaView (vtu) or LAMMPS")
+    e.add_argument("run_file")
+    e.add_argument("--format", required=True, help="gsd | xyz | vtu | lammps")
+    e.add_argument("--out", required=True, help="output file: NAME.gsd, NAME.xyz, NAME.pvd (+ folder "
+                   "NAME/), or a LAMMPS data file (a * in it is replaced by each snapshot's step)")
+    e.add_argument("--frames", default="load-steps",
+                   help="load-steps (default) | all | comma-separated snapshot indices (-1 = last)")
+    e.add_argument("--units", default="nm", help="si | nm (default: nm, ns, ag, pN) | radius (R, m, F0)")
+
     st = sub.add_parser("study", help="speed-versus-error study of the numerical knobs")
     st.add_argument("--out", required=True, help="output directory for the table and plots")
     st.add_argument("--n", type=int, default=900)
@@ -72,6 +81,19 @@ def _summary(path: str, as_json: bool) -> int:
     return 0
 
 
+def _export(args) -> int:
+    """``taichi-dem export RUN.h5 --format F --out PATH [--frames ...] [--units ...]``."""
+    from taichi_dem.export import export_run
+
+    res = export_run(args.run_file, args.format, args.out, frames=args.frames, units=args.units)
+    for note in res.notes:
+        print(f"note: {note}", file=sys.stderr)
+    print(f"wrote {len(res.snapshots)} snapshot(s) of {args.run_file} in {res.units.describe()}:")
+    for path in res.files:
+        print(f"  {path}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -89,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "report":
             from taichi_dem.pictures.report import report_command
             return report_command(args.run_files, out=args.out)
+        if args.command == "export":
+            return _export(args)
         if args.command == "study":
             from taichi_dem.tools.study import study_command
             return study_command(args)
