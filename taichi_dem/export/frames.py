@@ -96,7 +96,8 @@ class Frame:
         opposite on j. The DLVO forces of interacting pairs that do not touch are not stored
         in a run file, so this is not the total force."""
         n = self.branch / np.linalg.norm(self.branch, axis=1, keepdims=True)
-        f = -self.normal_force[:, None] * n + self.tangential_force[:, None] * unit_tangent(self.branch)
+        t = unit_tangent(self.branch)
+        f = -self.normal_force[:, None] * n + self.tangential_force[:, None] * t
         out = np.zeros_like(self.position)
         np.add.at(out, self.pairs[:, 0], f)
         np.add.at(out, self.pairs[:, 1], -f)

@@ -24,6 +24,7 @@ just below L/2 on L/2: such a disc is written at -L/2, the same point of the per
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from typing import Iterable
 
@@ -47,11 +48,9 @@ def centred_float32(x: np.ndarray, length: float) -> np.ndarray:
 
 def require_gsd() -> None:
     """Raise ExportError unless the ``gsd`` package can be imported."""
-    try:
-        import gsd.hoomd  # noqa: F401
-    except ImportError:
+    if importlib.util.find_spec("gsd") is None:
         raise ExportError("--format gsd needs the gsd package: pip install gsd (or the "
-                          "taichi-dem[export] extra)") from None
+                          "taichi-dem[export] extra)")
 
 
 def _frame(info: RunInfo, fr: Frame):
