@@ -70,6 +70,8 @@ def export_run(run_path: str | os.PathLike, format: str, out: str | os.PathLike,
         snapshots = select_frames(frames, run)
         info = run_info(run, units)
         result = ExportResult(files=[], snapshots=snapshots, units=info.units)
+        if format == "lammps":
+            names = lammps.output_names(out, [int(s) for s in run.frames()["step"][snapshots]])
         stream = read_frames(run, info, snapshots)
         with Staging() as st:
             if format == "gsd":
@@ -81,8 +83,7 @@ def export_run(run_path: str | os.PathLike, format: str, out: str | os.PathLike,
             elif format == "vtu":
                 result.files += _vtu(st, out, run, info, stream, snapshots, result.notes)
             else:
-                steps = [int(s) for s in run.frames()["step"][snapshots]]
-                for path, fr in zip(lammps.output_names(out, steps), stream):
+                for path, fr in zip(names, stream):
                     lammps.write_data(st.file(path), info, fr)
                     lammps.write_contacts(st.file(lammps.contacts_name(path)), info, fr)
                     result.files += [path, lammps.contacts_name(path)]

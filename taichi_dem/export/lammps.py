@@ -29,7 +29,8 @@ files), so a continued run starts with relaxed tangential springs; the force law
 user's pair style (``taichi_dem.tools.bench_lammps`` maps ours onto LAMMPS's).
 
 Contact file ``FILE.contacts`` (the layout of a LAMMPS ``dump local`` file, which OVITO's
-"Load trajectory" modifier reads as bonds)::
+"Load trajectory" modifier reads as bonds: map the columns atom1, atom2 onto "Particle
+Identifiers.1", "Particle Identifiers.2")::
 
     ITEM: TIMESTEP / step
     ITEM: NUMBER OF ENTRIES / M
