@@ -83,7 +83,7 @@ def make_run(path, with_cells: bool = True, physics: dict | None = None) -> list
                 w.write_load_step(row)
             written.append(rec)
     if with_cells:
-        from taichi_dem.storage import cellfile
+        from taichi_dem.analysis.run_cells import write_run_cells
 
-        cellfile.cells_command(os.fspath(path), as_json=False, out=None)
+        write_run_cells(os.fspath(path), None)
     return written

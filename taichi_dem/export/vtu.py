@@ -25,7 +25,6 @@ folder is replaced as a whole, but only if it holds nothing but ``.vtu`` files.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 from xml.sax.saxutils import quoteattr
@@ -33,29 +32,16 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from taichi_dem.export.frames import ExportError, Frame, RunInfo
+from taichi_dem.analysis.results import LoadStepCells, read_cells
 from taichi_dem.geometry import unwrap_loop
+from taichi_dem.storage.cellfile import cells_path
 
-__all__ = ["Cells", "write_vtu", "data_folder", "check_data_folder", "PARTS"]
+__all__ = ["write_vtu", "data_folder", "check_data_folder", "PARTS"]
 
 SUFFIXES = (".pvd",)
 PARTS = ("particles", "contacts", "cells")
 VTK_VERTEX, VTK_LINE, VTK_POLYGON = 1, 3, 7
 _VTK_TYPES = {"f": "Float64", "i": "Int64", "u": "UInt8"}
-
-
-@dataclass(frozen=True)
-class Cells:
-    """The granular cells of one snapshot (SI units, as stored in ``RUN.cells.h5``).
-
-    order (F,) c; area (F,) m^2; aspect_ratio (F,) b/a; encloses_floating (F,) bool; members
-    (sum c,) disc indices along each loop; member_offsets (F+1,)."""
-
-    order: np.ndarray
-    area: np.ndarray
-    aspect_ratio: np.ndarray
-    encloses_floating: np.ndarray
-    members: np.ndarray
-    member_offsets: np.ndarray
 
 
 def data_folder(pvd: Path) -> Path:
@@ -148,7 +134,7 @@ def contacts_grid(fr: Frame) -> str:
                   "overlap": (fr.overlap, 1), "pair": (fr.pairs, 2)})
 
 
-def _check_loops(fr: Frame, cells: Cells) -> None:
+def _check_loops(fr: Frame, cells: LoadStepCells) -> None:
     """Every side of every cell must be a contact of the frame (else the cells file does not
     belong to this snapshot)."""
     n = int(fr.position.shape[0])
@@ -164,7 +150,7 @@ def _check_loops(fr: Frame, cells: Cells) -> None:
                           "a contact of that snapshot (a stale cells file? rerun `taichi-dem cells`)")
 
 
-def cells_grid(info: RunInfo, fr: Frame, cells: Cells) -> str:
+def cells_grid(info: RunInfo, fr: Frame, cells: LoadStepCells) -> str:
     _check_loops(fr, cells)
     off = cells.member_offsets
     loops = [unwrap_loop(fr.position[cells.members[a:b]], fr.box) for a, b in zip(off[:-1], off[1:])]
@@ -186,9 +172,9 @@ def _pvd(entries: list[tuple[float, int, str, str]]) -> str:
 
 
 def write_vtu(pvd_tmp: Path, folder_tmp: Path, folder_name: str, info: RunInfo,
-              frames: Iterable[Frame], cells: dict[int, Cells]) -> None:
+              frames: Iterable[Frame], cells: dict[int, LoadStepCells]) -> None:
     """Write the .vtu files of ``frames`` into ``folder_tmp`` and the collection (referring to
-    them as ``folder_name/FILE``) at ``pvd_tmp``. ``cells``: snapshot index -> its Cells."""
+    them as ``folder_name/FILE``) at ``pvd_tmp``. ``cells``: snapshot index -> its LoadStepCells."""
     entries = []
     for fr in frames:
         docs = {"particles": particles_grid(info, fr), "contacts": contacts_grid(fr)}
@@ -201,23 +187,16 @@ def write_vtu(pvd_tmp: Path, folder_tmp: Path, folder_name: str, info: RunInfo,
     pvd_tmp.write_text(_pvd(entries), encoding="ascii")
 
 
-def load_cells(run_path: str | os.PathLike, n: int) -> dict[int, Cells]:
-    """Snapshot index -> Cells from the companion file ``RUN.cells.h5`` (empty if there is
+def load_cells(run_path: str | os.PathLike, n: int) -> dict[int, LoadStepCells]:
+    """Snapshot index -> its cells from the companion file ``RUN.cells.h5`` (empty if there is
     none). Raises ExportError if it names discs the run does not have (a stale file)."""
-    from taichi_dem.storage import cellfile
-
-    if not cellfile.cells_path(run_path).exists():
+    if not cells_path(run_path).exists():
         return {}
     out = {}
-    for step in cellfile.load_cells(run_path):
-        members = np.asarray(step["members"], dtype=np.int64)
-        if members.size and (members.min() < 0 or members.max() >= n):
-            raise ExportError(f"{cellfile.cells_path(run_path)}: cells name disc {members.max()}, "
+    for step in read_cells(run_path):
+        if step.members.size and (step.members.min() < 0 or step.members.max() >= n):
+            raise ExportError(f"{cells_path(run_path)}: cells name disc {step.members.max()}, "
                               f"the run has {n} discs (a stale cells file? rerun `taichi-dem "
                               f"cells {run_path}`)")
-        out[int(step["snapshot"])] = Cells(
-            order=np.asarray(step["order"]), area=np.asarray(step["area"], dtype=np.float64),
-            aspect_ratio=np.asarray(step["aspect_ratio"], dtype=np.float64),
-            encloses_floating=np.asarray(step["encloses_floating"], dtype=bool),
-            members=members, member_offsets=np.asarray(step["member_offsets"], dtype=np.int64))
+        out[step.snapshot] = step
     return out
