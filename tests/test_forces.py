@@ -9,6 +9,7 @@ from taichi_dem import config
 from taichi_dem.engine import controller
 from taichi_dem.engine import forces
 from taichi_dem.engine import model
+from taichi_dem.protocol import program
 
 MODEL = model.build_model(config.Config())
 DL = (MODEL.vdw, MODEL.edl, MODEL.kappa, MODEL.a_c, MODEL.h_on, MODEL.h_cut)
@@ -248,7 +249,7 @@ def test_rate_cap_and_pressure_program():
     with pytest.raises(ValueError):
         controller.rate_cap(0.0, 1.0, 1e-3)
     cfg = config.Config()
-    ps = controller.pressure_program(cfg, MODEL.pull_off)
+    ps = program.pressure_program(cfg, MODEL.pull_off)
     np.testing.assert_allclose(ps, np.array(cfg.loading.P_star) * MODEL.pull_off / (2 * R))
     with pytest.raises(ValueError, match="P_star"):
-        controller.pressure_program(cfg, 0.0)
+        program.pressure_program(cfg, 0.0)

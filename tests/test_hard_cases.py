@@ -11,6 +11,7 @@ from taichi_dem import config
 from taichi_dem.engine import model
 from taichi_dem.tools.bench import dense_scene
 from taichi_dem.engine.controller import rate_cap
+from taichi_dem.protocol.estimate import estimate_run
 from taichi_dem.protocol.initial import random_loose
 from taichi_dem.engine.simulation import Simulation, SimulationError
 
@@ -77,16 +78,16 @@ def test_sphere_mass_picks_overdamped_step_and_states_run_time():
     assert md.dt_limit <= 2 * m_eff / md.cn * 1.001
     assert md.dt_limit > 0.2 * 2 * m_eff / md.cn
     assert md.dt == pytest.approx(BASE.numerics.dt_safety * md.dt_limit)
-    est = model.estimate_run(SPHERE)
+    est = estimate_run(SPHERE)
     assert est["steps"] > 1e8 and est["seconds"] > 86400
     msg = est["message"]
     assert "overdamped" in msg and "mass_scaling" in msg and "days" in msg
     # the default disc mass needs no hint and is a ~1e6-step program
-    dflt = model.estimate_run(BASE)
+    dflt = estimate_run(BASE)
     assert 3e5 < dflt["steps"] < 3e6 and "mass_scaling" not in dflt["message"]
     # the suggested scaling makes it underdamped-ish and ~1000x cheaper
     lam = math.ceil(zeta**2)
-    scaled = model.estimate_run(SPHERE.replace(physics={"mass_scaling": float(lam)}))
+    scaled = estimate_run(SPHERE.replace(physics={"mass_scaling": float(lam)}))
     assert scaled["zeta"] == pytest.approx(1.0, rel=0.01)
     assert scaled["steps"] < 1e-2 * est["steps"]
 

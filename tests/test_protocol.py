@@ -28,7 +28,8 @@ import pytest
 
 from taichi_dem import cli
 from taichi_dem import config as config_mod
-from taichi_dem.engine.controller import pressure_program, rate_cap
+from taichi_dem.engine.controller import rate_cap
+from taichi_dem.protocol.program import pressure_program
 from taichi_dem.engine.model import build_model
 from taichi_dem.protocol.oedometer import Oedometer
 from taichi_dem.storage.runfile import RunReader

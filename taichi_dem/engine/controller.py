@@ -34,14 +34,3 @@ def rate_cap(p_ext: float, mass: float, max_inertial_number: float) -> float:
     if p_ext <= 0 or mass <= 0:
         raise ValueError(f"rate_cap: p_ext = {p_ext!r} N/m and mass = {mass!r} kg must be > 0")
     return max_inertial_number * math.sqrt(p_ext / mass)
-
-
-def pressure_program(cfg, pull_off: float) -> list[float]:
-    """External pressures (N/m) of the load steps: [loading] pressure, or P_star * F0 / (2R)."""
-    ld = cfg.loading
-    if ld.pressure:
-        return list(ld.pressure)
-    if pull_off <= 0:
-        raise ValueError("[loading] P_star needs the DLVO pull-off force F0 > 0 (physics.dlvo = "
-                         "true); for a cohesionless scene give [loading] pressure in N/m")
-    return [p * pull_off / (2 * cfg.physics.radius) for p in ld.P_star]

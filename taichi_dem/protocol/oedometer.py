@@ -1,6 +1,6 @@
 """The oedometer protocol: a loose cohesive sample compressed isotropically in load steps.
 
-``run_oedometer`` goes through the program of external pressures (controller.pressure_program),
+``run_oedometer`` goes through the program of external pressures (program.pressure_program),
 holding each until the equilibrium criteria of ``[loading]`` have held for ``window`` steps or
 its step budget ``max_steps`` is spent (then it is recorded with ``equilibrated = 0`` and said
 so), and writes ``OUT/run.h5`` live: periodic snapshots every ``output.snapshot_every`` steps,
@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from taichi_dem import config as config_mod
-from taichi_dem.engine.controller import pressure_program, rate_cap
+from taichi_dem.engine.controller import rate_cap
 from taichi_dem.engine.model import build_model
+from taichi_dem.protocol.program import pressure_program
 
 CONTROLLER_NAMES = ["load_step", "steps_in_load", "rate_x", "rate_y", "calm", "wall_s"]
 RUN_FILE = "run.h5"
@@ -121,7 +122,7 @@ class Oedometer:
         self.out.mkdir(parents=True, exist_ok=True)
         self.progress = Progress(self.out / "log.txt", self.quiet)
         if self.resume_from is None:
-            from taichi_dem.engine.model import estimate_run
+            from taichi_dem.protocol.estimate import estimate_run
             # whole-program speed of the serial kernel measured here: 23 M particle-steps/s
             # (N = 9000 paper cases) to 28 M (N = 900 study defaults)
             self.progress.event(estimate_run(self.cfg, particle_steps_per_s=2.5e7)["message"])
