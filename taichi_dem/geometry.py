@@ -1,5 +1,5 @@
 """Periodic-box geometry in numpy: the one minimum image, wrap and tangent every numpy consumer
-calls (the Taichi kernels use their own branch-free twin, ``engine.grid.min_image_inside``).
+calls (the Taichi kernels use their own branch-free twin, ``engine.neighbor.min_image_inside``).
 
 The box is doubly periodic, ``box = (Lx, Ly)`` in m, positions wrapped into [0, Lx) x [0, Ly).
 """

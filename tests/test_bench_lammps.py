@@ -10,6 +10,7 @@ from taichi_dem.tools import bench_lammps
 from taichi_dem import config
 from taichi_dem.engine import model
 from taichi_dem.engine.forces import dlvo_force_np
+from taichi_dem.state import State
 
 CFG = config.Config()
 MD = model.build_model(CFG)
@@ -19,8 +20,8 @@ R = MD.radius
 def _state(n=30, seed=2):
     rng = np.random.default_rng(seed)
     box = np.array([40 * R, 30 * R])
-    return {"position": rng.random((n, 2)) * box, "velocity": rng.normal(0, 1e-4, (n, 2)),
-            "angular_velocity": rng.normal(0, 1e4, n), "box": box}
+    return State(position=rng.random((n, 2)) * box, velocity=rng.normal(0, 1e-4, (n, 2)),
+                 angular_velocity=rng.normal(0, 1e4, n), box=box, rate=np.zeros(2))
 
 
 def _section(lines, title, n):
@@ -34,10 +35,10 @@ def test_inputs_hold_the_scene_and_the_laws(tmp_path):
     lines = (tmp_path / "scene.data").read_text().splitlines()
     atoms = _section(lines, "Atoms # sphere", 30)
     vel = _section(lines, "Velocities", 30)
-    assert np.array_equal(atoms[:, 4:6], st["position"])  # exact (repr round trip)
+    assert np.array_equal(atoms[:, 4:6], st.position)  # exact (repr round trip)
     assert np.all(atoms[:, 2] == 2 * R) and np.all(atoms[:, 6] == 0)
-    assert np.array_equal(vel[:, 1:3], st["velocity"]) and np.array_equal(vel[:, 6], st["angular_velocity"])
-    assert f"0 {float(st['box'][0])!r} xlo xhi" in lines
+    assert np.array_equal(vel[:, 1:3], st.velocity) and np.array_equal(vel[:, 6], st.angular_velocity)
+    assert f"0 {float(st.box[0])!r} xlo xhi" in lines
     # the table: the capped, switched DLVO force in centre distance, R .. 2R + h_cut
     tab = (tmp_path / "dlvo.table").read_text().splitlines()
     head = tab[tab.index("DLVO") + 1].split()

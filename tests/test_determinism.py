@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from taichi_dem import config
-from taichi_dem.engine.simulation import Simulation
+from taichi_dem.engine.simulation import Simulation, fresh_state
 
 N = 40
 STEPS = 600
@@ -52,8 +52,8 @@ threads = int(sys.argv[1])
 backend.init("cpu", threads, "f64")
 import test_determinism as td
 sim, st = td.trajectory(threads)
-np.savez(sys.argv[3], position=st["position"], velocity=st["velocity"],
-         w=st["angular_velocity"], box=st["box"], rebuilds=sim.rebuilds,
+np.savez(sys.argv[3], position=st.position, velocity=st.velocity,
+         w=st.angular_velocity, box=st.box, rebuilds=sim.nl.rebuilds,
          serial=sim.serial)
 """
 
@@ -74,35 +74,35 @@ def reference():
 
 def test_same_state_same_result(reference):
     sim, st = reference
-    assert sim.rebuilds > 3 and len(sim.contacts().pairs) > 10  # sorting and contacts exercised
+    assert sim.nl.rebuilds > 3 and len(sim.contacts().pairs) > 10  # sorting and contacts exercised
     # the same Simulation, reset to the same initial state
     x, box, v, w = initial_state()
-    sim.set_state(x, box, v, w)
+    sim.set_state(fresh_state(x, box, v, w))
     sim.run(STEPS)
     again = sim.state()
     for key in ("position", "velocity", "angular_velocity", "box"):
-        assert np.array_equal(again[key], st[key]), key
+        assert np.array_equal(getattr(again, key), getattr(st, key)), key
     # run in different call sizes: same bits
-    sim.set_state(x, box, v, w)
+    sim.set_state(fresh_state(x, box, v, w))
     done = 0
     for k in (1, 7, 150, 300, 142):
         done += sim.run(k)
     assert done == STEPS
-    np.testing.assert_array_equal(sim.state()["position"], st["position"])
+    np.testing.assert_array_equal(sim.state().position, st.position)
 
 
 def test_fresh_simulation_same_result(reference):
     _, st = reference
     _, st2 = trajectory()
-    np.testing.assert_array_equal(st2["position"], st["position"])
-    np.testing.assert_array_equal(st2["velocity"], st["velocity"])
+    np.testing.assert_array_equal(st2.position, st.position)
+    np.testing.assert_array_equal(st2.velocity, st.velocity)
 
 
 def test_serial_vs_parallel_kernels_bitwise(reference, tmp_path):
     _, st = reference
     par = run_subprocess(2, tmp_path)
     assert not par["serial"] and reference[0].serial  # the two kernels were compared
-    assert np.array_equal(par["position"], st["position"])
-    assert np.array_equal(par["velocity"], st["velocity"])
-    assert np.array_equal(par["w"], st["angular_velocity"])
-    assert np.array_equal(par["box"], st["box"])
+    assert np.array_equal(par["position"], st.position)
+    assert np.array_equal(par["velocity"], st.velocity)
+    assert np.array_equal(par["w"], st.angular_velocity)
+    assert np.array_equal(par["box"], st.box)

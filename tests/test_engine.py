@@ -2,6 +2,7 @@
 momentum and energy conservation, stress tensor, derived quantities, blow-up guards and the
 compile-time model selection. All on the CPU backend (1 thread, f64) with 2..40 discs."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 from taichi_dem import config
 from taichi_dem.engine import forces
 from taichi_dem.engine import model
-from taichi_dem.engine.simulation import Simulation, SimulationError
+from taichi_dem.engine.simulation import Simulation, SimulationError, fresh_state
 
 QUIET = dict(warn=lambda *a: None)
 BASE = config.Config()
@@ -38,11 +39,11 @@ def restitutions(sim, v0=1e-4, phases=12):
     for ph in np.arange(phases) / phases:
         gap = 0.01 * R + ph * 2 * v0 * md.dt
         x = [[5 * R, 10 * R], [7 * R + gap, 10 * R]]
-        sim.set_state(np.array(x), BOX, np.array([[v0, 0.0], [-v0, 0.0]]))
+        sim.set_state(fresh_state(np.array(x), BOX, np.array([[v0, 0.0], [-v0, 0.0]])))
         sim.run(int((gap / (2 * v0) + 2 * t_c) / md.dt))
         assert len(sim.contacts().pairs) == 0  # separated again
         st = sim.state()
-        dv = st["velocity"][1] - st["velocity"][0]
+        dv = st.velocity[1] - st.velocity[0]
         assert abs(dv[1]) == 0.0
         out.append(dv[0] / (2 * v0))
     return np.array(out), e_an
@@ -80,24 +81,24 @@ def test_restitution_with_tangential_on_default_dt():
     sim = make(cfg, [[5 * R, 10 * R], [8 * R, 10 * R]])
     e, e_an = restitutions(sim)
     assert np.max(np.abs(e / e_an - 1)) < 0.01
-    assert np.all(sim.state()["angular_velocity"] == 0)
+    assert np.all(sim.state().angular_velocity == 0)
 
 
 def test_dlvo_and_tangential_compiled_out(sim_plain):
     """dlvo = tangential = false: no force across a gap inside the list radius, no torque."""
     x = np.array([[5 * R, 10 * R], [7.1 * R, 10 * R]])
-    sim_plain.set_state(x, BOX)
-    assert sim_plain.npairs[None] == 1  # 0.1 R gap < skin: listed
+    sim_plain.set_state(fresh_state(x, BOX))
+    assert sim_plain.nl.npairs[None] == 1  # 0.1 R gap < skin: listed
     assert np.all(sim_plain.force.to_numpy() == 0)
     # sliding contact with spin: normal force only, torque zero, spin unchanged
     x = np.array([[5 * R, 10 * R], [6.95 * R, 10 * R]])
     v = np.array([[0.0, -1e-4], [0.0, 1e-4]])
-    sim_plain.set_state(x, BOX, v, np.array([1e4, -3e4]))
+    sim_plain.set_state(fresh_state(x, BOX, v, np.array([1e4, -3e4])))
     f = sim_plain.force.to_numpy()
     assert np.all(f[:, 1] == 0) and f[0, 0] < 0
     assert np.all(sim_plain.torque.to_numpy() == 0)
     sim_plain.run(5)
-    assert np.all(sim_plain.state()["angular_velocity"] == [1e4, -3e4])
+    assert np.all(sim_plain.state().angular_velocity == [1e4, -3e4])
     c = sim_plain.contacts()
     assert np.all(c.tangential_force == 0)
 
@@ -113,7 +114,7 @@ def sim_full():
 
 def test_adhesive_pair_settles_at_delta0(sim_full):
     md = sim_full.model
-    sim_full.set_state(np.array([[5 * R, 10 * R], [7 * R, 10 * R], FAR]), BOX)
+    sim_full.set_state(fresh_state(np.array([[5 * R, 10 * R], [7 * R, 10 * R], FAR]), BOX))
     sim_full.run(2500)
     c = sim_full.contacts()
     assert c.pairs.tolist() == [[0, 1]]
@@ -129,7 +130,7 @@ def _pair_at_delta0(sim, vt):
     md = sim.model
     x = np.array([[5 * R, 10 * R], [7 * R - md.delta0, 10 * R], FAR])
     v = np.array([[0.0, -vt / 2], [0.0, vt / 2], [0.0, 0.0]])
-    sim.set_state(x, BOX, v)
+    sim.set_state(fresh_state(x, BOX, v))
 
 
 def _friction_trace(sim, steps):
@@ -158,7 +159,7 @@ def test_friction_slides_at_mu_fn(sim_full):
     # disc 1 moves +y relative to 0: friction on 0 pushes it along +y = +t (n = +x)
     assert ft[0] > 0
     # the friction torque spins both discs the same way (rolling), reducing the slip
-    w = sim_full.state()["angular_velocity"]
+    w = sim_full.state().angular_velocity
     assert w[0] > 0 and w[1] > 0 and w[2] == 0
 
 
@@ -225,7 +226,7 @@ def _hand_made():
 def test_stress_tensor_and_contacts_of_hand_made_configuration(sim_full):
     md = sim_full.model
     x, v, w = _hand_made()
-    sim_full.set_state(x, BOX, v, w)
+    sim_full.set_state(fresh_state(x, BOX, v, w))
     rows = _numpy_pair_forces(md, x, v, w, BOX)
     assert [(i, j) for i, j, *_ in rows] == [(0, 1), (0, 2), (1, 2)]  # 1-2: DLVO only
     area = L * L
@@ -270,17 +271,16 @@ def test_stress_tensor_and_contacts_of_hand_made_configuration(sim_full):
 
 
 def test_state_round_trip_with_history(sim_full):
-    """set_state(**state()) including the tangential history reproduces the forces."""
+    """set_state(state()) including the tangential history reproduces the forces."""
     _pair_at_delta0(sim_full, 1e-5)
     sim_full.run(7)
     st = sim_full.state()
-    assert len(st["history"][0]) == 1
+    assert len(st.history_pairs) == 1
     f_before = sim_full.contacts()
-    sim_full.set_state(st["position"], st["box"], st["velocity"], st["angular_velocity"],
-                       history=st["history"], step=st["step"], time=st["time"])
+    sim_full.set_state(st)
     h = sim_full.history()
-    np.testing.assert_array_equal(h[0], st["history"][0])
-    np.testing.assert_allclose(h[1], st["history"][1], rtol=1e-12)
+    np.testing.assert_array_equal(h[0], st.history_pairs)
+    np.testing.assert_allclose(h[1], st.history_displacement, rtol=1e-12)
     assert sim_full.contacts().tangential_force[0] != 0
     assert np.sign(sim_full.contacts().tangential_force[0]) == np.sign(f_before.tangential_force[0])
 
@@ -303,7 +303,7 @@ def packing(random_discs):
 
 def test_newton_third_law_and_momentum(packing):
     sim, x, v, w, box = packing
-    sim.set_state(x, box, v, w)
+    sim.set_state(fresh_state(x, box, v, w))
     sim.set_servo(None)
     md = sim.model
     p0 = md.mass * v.sum(axis=0)
@@ -315,22 +315,22 @@ def test_newton_third_law_and_momentum(packing):
         fscale = np.abs(F).sum()
         assert fscale > 0
         assert np.all(np.abs(F.sum(axis=0)) <= 1e-13 * fscale)
-        k = int(sim.npairs[None])
-        p = md.mass * sim.state()["velocity"].sum(axis=0)
+        k = int(sim.nl.npairs[None])
+        p = md.mass * sim.state().velocity.sum(axis=0)
         np.testing.assert_allclose(p, p0, rtol=0, atol=1e-12 * pscale)
         touched = max(touched, len(sim.contacts().pairs))
     assert touched >= 5  # the check saw real contacts
-    assert np.all(sim.state()["box"] == box)
-    assert sim.rebuilds > 1
+    assert np.all(sim.state().box == box)
+    assert sim.nl.rebuilds > 1
 
 
 def _buffer_mismatch(sim):
     """Relative difference between the per-disc forces and the sums of the pair buffer."""
     F = sim.force.to_numpy()
-    k = int(sim.npairs[None])
-    pi = sim.pb.pair_i.to_numpy()[:k]
-    pj = sim.pb.pair_j.to_numpy()[:k]
-    pf = sim.pb.force.to_numpy()[:k]
+    k = int(sim.nl.npairs[None])
+    pi = sim.nl.pb.pair_i.to_numpy()[:k]
+    pj = sim.nl.pb.pair_j.to_numpy()[:k]
+    pf = sim.nl.pb.force.to_numpy()[:k]
     G = np.zeros_like(F)
     np.add.at(G, pi, pf)
     np.add.at(G, pj, -pf)
@@ -341,14 +341,14 @@ def test_pair_buffer_matches_list_after_run(packing):
     """After run() returns, the pair buffer's forces belong to the current list (+f on i, -f on j
     sum to the per-disc forces), also when the chunk ended with a neighbour-list rebuild."""
     sim, x, v, w, box = packing
-    sim.set_state(x, box, v, w)
+    sim.set_state(fresh_state(x, box, v, w))
     bad = []
     for _ in range(120):
-        r0 = sim.rebuilds
+        r0 = sim.nl.rebuilds
         sim.run(1)
         mis = _buffer_mismatch(sim)
         if mis > 1e-12:
-            bad.append((int(sim.step[None]), sim.rebuilds - r0, mis))
+            bad.append((sim.step, sim.nl.rebuilds - r0, mis))
     assert not bad, f"stale pair buffer after run() (step, rebuilt, mismatch): {bad[:5]}"
 
 
@@ -366,10 +366,10 @@ def test_observers_consistent_after_run(random_discs):
     md = sim.model
     bad = []
     for call in range(60):
-        r0 = sim.rebuilds
+        r0 = sim.nl.rebuilds
         sim.run(1 + call % 7)
         st = sim.state()
-        p, b = st["position"], st["box"]
+        p, b = st.position, st.box
         i, j = np.triu_indices(n, 1)
         d = p[j] - p[i]
         d -= b * np.round(d / b)
@@ -379,7 +379,7 @@ def test_observers_consistent_after_run(random_discs):
               + md.kn * np.maximum(-h, 0))
         f_i = -(fn / r)[:, None] * d
         sigma = -np.einsum("ka,kb->ab", f_i, d) / (b[0] * b[1])
-        sigma += md.mass * np.einsum("na,nb->ab", st["velocity"], st["velocity"]) / (b[0] * b[1])
+        sigma += md.mass * np.einsum("na,nb->ab", st.velocity, st.velocity) / (b[0] * b[1])
         got = sim.stress_tensor()
         c = sim.contacts()
         touch = {(int(a), int(bb)): f for a, bb, f in zip(i[h < 0], j[h < 0], fn[h < 0])}
@@ -387,7 +387,7 @@ def test_observers_consistent_after_run(random_discs):
         ok = (np.allclose(got, sigma, rtol=1e-9, atol=1e-9 * np.abs(sigma).max())
               and np.allclose(c.normal_force, want, rtol=1e-9, atol=1e-9 * md.pull_off))
         if not ok:
-            bad.append((int(sim.step[None]), sim.rebuilds - r0))
+            bad.append((sim.step, sim.nl.rebuilds - r0))
     assert not bad, f"contacts()/stress_tensor() stale after run() at (step, rebuilds): {bad[:8]}"
 
 
@@ -395,8 +395,8 @@ def test_observers_consistent_after_run(random_discs):
 def _energy(sim):
     md = sim.model
     st = sim.state()
-    x, box = st["position"], st["box"]
-    ke = 0.5 * md.mass * np.sum(st["velocity"] ** 2)
+    x, box = st.position, st.box
+    ke = 0.5 * md.mass * np.sum(st.velocity ** 2)
     i, j = np.triu_indices(len(x), 1)
     d = x[j] - x[i]
     d -= box * np.round(d / box)
@@ -438,15 +438,15 @@ def test_too_fast_stops_with_last_good_state(sim_plain):
     vmax = 0.05 * R / md.dt
     x = np.array([[5 * R, 10 * R], [12 * R, 10 * R]])
     v = np.array([[3 * vmax, 0.0], [0.0, 0.0]])
-    sim_plain.set_state(x, BOX, v)
+    sim_plain.set_state(fresh_state(x, BOX, v))
     with pytest.raises(SimulationError) as exc:
         sim_plain.run(50)
     msg = str(exc.value)
     assert "moved more than 0.05 R" in msg and "stability limit" in msg and "step 1" in msg
     st = exc.value.state
-    assert st["step"] == 0
-    np.testing.assert_array_equal(st["position"], x)
-    np.testing.assert_array_equal(st["velocity"], v)
+    assert st.step == 0
+    np.testing.assert_array_equal(st.position, x)
+    np.testing.assert_array_equal(st.velocity, v)
 
 
 def test_overlap_guard_mid_run(sim_plain):
@@ -454,7 +454,7 @@ def test_overlap_guard_mid_run(sim_plain):
     big = np.array([40 * R, 40 * R])
     x = np.array([[5 * R, 20 * R], [15 * R, 20 * R]])
     v = np.array([[1e-3, 0.0], [-1e-3, 0.0]])
-    sim_plain.set_state(x, big, v)
+    sim_plain.set_state(fresh_state(x, big, v))
     sim_plain.run(100)
     good = sim_plain.state()
     with pytest.raises(SimulationError) as exc:
@@ -463,21 +463,21 @@ def test_overlap_guard_mid_run(sim_plain):
     st = exc.value.state
     err_step = int(str(exc.value).split("stopped at step ")[1].split(":")[0])
     # chunks end at list rebuilds too: the last good state is the start of the failing chunk
-    assert good["step"] <= st["step"] < err_step and np.all(np.isfinite(st["position"]))
-    assert f"last good state (step {st['step']})" in str(exc.value)
-    gap = np.linalg.norm(st["position"][1] - st["position"][0]) - 2 * R
+    assert good.step <= st.step < err_step and np.all(np.isfinite(st.position))
+    assert f"last good state (step {st.step})" in str(exc.value)
+    gap = np.linalg.norm(st.position[1] - st.position[0]) - 2 * R
     assert gap > -0.2 * R
     # the last good state restarts cleanly
-    sim_plain.set_state(st["position"], st["box"], np.zeros((2, 2)), step=st["step"])
+    sim_plain.set_state(dataclasses.replace(st, velocity=np.zeros((2, 2)), angular_velocity=np.zeros(2)))
     assert sim_plain.run(10) == 10
 
 
 def test_bad_state_is_refused(sim_plain):
     x = np.array([[5 * R, 10 * R], [np.nan, 10 * R]])
     with pytest.raises(ValueError, match="position"):
-        sim_plain.set_state(x, BOX)
+        sim_plain.set_state(fresh_state(x, BOX))
     with pytest.raises(ValueError, match="smaller than 2 r_list"):
-        sim_plain.set_state(np.array([[R, R], [4 * R, R]]), np.array([3 * R, 3 * R]))
+        sim_plain.set_state(fresh_state(np.array([[R, R], [4 * R, R]]), np.array([3 * R, 3 * R])))
 
 
 def test_rotation_compiled_out():
@@ -486,6 +486,6 @@ def test_rotation_compiled_out():
     v = np.array([[0.0, -1e-4], [0.0, 1e-4]])
     sim = make(cfg, x, v)
     sim.run(5)
-    assert np.all(sim.state()["angular_velocity"] == 0)
+    assert np.all(sim.state().angular_velocity == 0)
     assert np.all(sim.torque.to_numpy() == 0)  # no torque summed when rotation is off
     assert sim.contacts().tangential_force[0] != 0

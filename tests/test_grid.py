@@ -7,9 +7,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from taichi_dem import config
-from taichi_dem.engine import grid
+from taichi_dem.engine import neighbor
 from taichi_dem.engine import model
-from taichi_dem.engine.simulation import Simulation
+from taichi_dem.engine.simulation import Simulation, fresh_state
 
 CFG = config.Config().replace(physics={"dlvo": False}, numerics={"chunk": 100})
 MODEL = model.build_model(CFG)
@@ -49,51 +49,43 @@ def config_points(seed, n, box, edge_frac):
     return np.mod(x, box)
 
 
-# ---- the grid kernels alone (one set of fields, compiled once) ----------------------------------
+# ---- the list kernels alone (one NeighborList of NMAX discs per loop mode, compiled once) -----
 NMAX = 64
-CMAX = 64
 
 
-class _Fields:
+class _Lists:
     def __init__(self):
         self.position = ti.Vector.field(2, ti.f64, NMAX)
         self.box = ti.Vector.field(2, ti.f64, ())
-        self.cell_of = ti.field(ti.i32, NMAX)
-        self.cell_start = ti.field(ti.i32, CMAX * CMAX + 1)
-        self.cell_cursor = ti.field(ti.i32, CMAX * CMAX + 1)
-        self.cell_items = ti.field(ti.i32, NMAX)
-        self.pair_start = ti.field(ti.i32, NMAX + 1)
-        self.cap = NMAX * NMAX
-        self.pair_i = ti.field(ti.i32, self.cap)
-        self.pair_j = ti.field(ti.i32, self.cap)
-        self.slots = NMAX
-        self.slot_j = ti.field(ti.i32, NMAX * NMAX)
+        self.slot_j = ti.field(ti.i32, NMAX * NMAX)  # room for up to NMAX slots per disc
+        self.lists = {serial: neighbor.NeighborList(NMAX, RL, MODEL.skin, MODEL.dt, ti.f64, serial,
+                                                    pair_capacity=NMAX, block=1)
+                      for serial in (False, True)}
 
-    def pairs(self, x, box, r, max_cells=(CMAX, CMAX), capacity=None, slots=None, serial=False):
+    def pairs(self, x, box, capacity=None, slots=None, serial=False):
         n = len(x)
+        nl = self.lists[serial]
         xp = np.zeros((NMAX, 2))
         xp[:n] = x
         self.position.from_numpy(xp)
         self.box[None] = list(box)
-        ncx, ncy = grid.grid_shape(box, r, max_cells)
-        grid.bin_discs(self.position, self.box, n, ncx, ncy, self.cell_of, self.cell_start,
-                       self.cell_cursor, self.cell_items, serial)
-        cap = self.cap if capacity is None else capacity
-        slots = self.slots if slots is None else slots
-        total, most = grid.build_half_list(self.position, self.box, n, ncx, ncy, r, self.cell_of,
-                                           self.cell_start, self.cell_items, self.slot_j, slots,
-                                           self.pair_start, self.pair_i, self.pair_j, cap, serial)
+        ncx, ncy = neighbor.grid_shape(box, RL, nl.max_cells)
+        nl.bin(self.position, self.box, n, ncx, ncy)
+        cap = nl.pb.capacity if capacity is None else capacity
+        slots = NMAX if slots is None else slots
+        total, most = nl.half_list(self.position, self.box, n, ncx, ncy, self.slot_j, slots,
+                                   nl.pb, cap)
         if total > cap or most > slots:
             return (total, most), None
-        pi = self.pair_i.to_numpy()[:total]
-        pj = self.pair_j.to_numpy()[:total]
-        return total, (pi, pj, self.pair_start.to_numpy()[: n + 1], self.cell_items.to_numpy()[:n],
-                       self.cell_of.to_numpy()[:n], (ncx, ncy))
+        pi = nl.pb.pair_i.to_numpy()[:total]
+        pj = nl.pb.pair_j.to_numpy()[:total]
+        return total, (pi, pj, nl.pair_start.to_numpy()[: n + 1], nl.cell_items.to_numpy()[:n],
+                       nl.cell_of.to_numpy()[:n], (ncx, ncy))
 
 
 @pytest.fixture(scope="module")
 def fields():
-    return _Fields()
+    return _Lists()
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -103,7 +95,7 @@ def fields():
 def test_half_list_equals_brute_force(fields, seed, n, wx, wy, edge, serial):
     box = np.array([wx * RL, wy * RL])
     x = config_points(seed, n, box, edge)
-    total, out = fields.pairs(x, box, RL, serial=serial)
+    total, out = fields.pairs(x, box, serial=serial)
     pi, pj, start, items, cell_of, (ncx, ncy) = out
     assert np.all(pi < pj)
     got = set(zip(pi.tolist(), pj.tolist()))
@@ -124,26 +116,26 @@ def test_overflow_is_reported_not_truncated(fields):
     rng = np.random.default_rng(3)
     box = np.array([3.0 * RL, 3.0 * RL])
     x = rng.random((40, 2)) * box
-    total, out = fields.pairs(x, box, RL)
+    total, out = fields.pairs(x, box)
     assert out is not None and total > 10
-    (total2, most), out2 = fields.pairs(x, box, RL, capacity=10)
+    (total2, most), out2 = fields.pairs(x, box, capacity=10)
     assert out2 is None and total2 == total
     # the per-disc scratch slots: a full one is reported with the count it needed
     per_disc = np.bincount(out[0], minlength=40)
-    (total3, most3), out3 = fields.pairs(x, box, RL, slots=int(per_disc.max()) - 1)
+    (total3, most3), out3 = fields.pairs(x, box, slots=int(per_disc.max()) - 1)
     assert out3 is None and total3 == total and most3 == per_disc.max()
-    total4, out4 = fields.pairs(x, box, RL, slots=int(per_disc.max()))
+    total4, out4 = fields.pairs(x, box, slots=int(per_disc.max()))
     assert out4 is not None and total4 == total
 
 
 def test_grid_shape():
-    assert grid.grid_shape((2.9 * RL, 10.5 * RL), RL, (100, 100)) == (1, 10)
-    assert grid.grid_shape((3.0 * RL, 2.0 * RL), RL, (100, 100)) == (3, 1)
-    assert grid.grid_shape((50 * RL, 50 * RL), RL, (7, 100)) == (7, 50)
+    assert neighbor.grid_shape((2.9 * RL, 10.5 * RL), RL, (100, 100)) == (1, 10)
+    assert neighbor.grid_shape((3.0 * RL, 2.0 * RL), RL, (100, 100)) == (3, 1)
+    assert neighbor.grid_shape((50 * RL, 50 * RL), RL, (7, 100)) == (7, 50)
     # the 3x3 stencil is only valid with 1 or >= 3 cells per axis: a cap must never give 2
     for cap in range(1, 6):
         for w in (2.5, 3.5, 6.0, 20.0):
-            for nc in grid.grid_shape((w * RL, w * RL), RL, (cap, cap)):
+            for nc in neighbor.grid_shape((w * RL, w * RL), RL, (cap, cap)):
                 assert nc == 1 or nc >= 3, (cap, w, nc)
 
 
@@ -152,10 +144,10 @@ NS = 24
 
 
 def sim_pairs(sim):
-    k = int(sim.npairs[None])
+    k = int(sim.nl.npairs[None])
     pid = sim.particle_id.to_numpy()
-    a = pid[sim.pb.pair_i.to_numpy()[:k]]
-    b = pid[sim.pb.pair_j.to_numpy()[:k]]
+    a = pid[sim.nl.pb.pair_i.to_numpy()[:k]]
+    b = pid[sim.nl.pb.pair_j.to_numpy()[:k]]
     got = set(zip(np.minimum(a, b).tolist(), np.maximum(a, b).tolist()))
     assert len(got) == k
     return got
@@ -174,7 +166,7 @@ def sim():
 def test_simulation_pairs_equal_brute_force(sim, seed, wx, wy, edge):
     box = np.array([wx * RL, wy * RL])
     x = config_points(seed, NS, box, edge)
-    sim.set_state(x, box)
+    sim.set_state(fresh_state(x, box))
     want, info = brute_pairs(x, box, RL)
     fuzzy = borderline(info, RL)
     assert sim_pairs(sim) - fuzzy == want - fuzzy
@@ -185,26 +177,26 @@ def test_pairs_after_shrink_and_sorted_rebuild(sim, random_discs):
     box = np.array([8.0 * RL, 7.5 * RL])
     x = random_discs(NS, box, R, 2.05 * R, rng)
     v = rng.normal(0, 2e-4, (NS, 2))
-    sim.set_state(x, box, v)
+    sim.set_state(fresh_state(x, box, v))
     sim.set_servo(None)
     sim.set_rate((-800.0, -600.0))
-    rebuilds0 = sim.rebuilds
+    rebuilds0 = sim.nl.rebuilds
     for _ in range(12):
         sim.run(100)
         st_ = sim.state()
         # Verlet guarantee: every pair now within the cut-off is in the list built earlier
-        within_cut, _ = brute_pairs(st_["position"], st_["box"], MODEL.r_cut)
+        within_cut, _ = brute_pairs(st_.position, st_.box, MODEL.r_cut)
         assert within_cut <= sim_pairs(sim)
-    assert np.all(st_["box"] < box * 0.95)
-    assert sim.rebuilds > rebuilds0
+    assert np.all(st_.box < box * 0.95)
+    assert sim.nl.rebuilds > rebuilds0
     before = sim.state()
     sim._rebuild(sort=True)
     after = sim.state()
     pid = sim.particle_id.to_numpy()
     assert sorted(pid.tolist()) == list(range(NS))
-    np.testing.assert_array_equal(before["position"], after["position"])
-    np.testing.assert_array_equal(before["velocity"], after["velocity"])
-    want, info = brute_pairs(after["position"], after["box"], RL)
+    np.testing.assert_array_equal(before.position, after.position)
+    np.testing.assert_array_equal(before.velocity, after.velocity)
+    want, info = brute_pairs(after.position, after.box, RL)
     fuzzy = borderline(info, RL)
     assert sim_pairs(sim) - fuzzy == want - fuzzy
     sim.set_rate((0.0, 0.0))
@@ -212,7 +204,7 @@ def test_pairs_after_shrink_and_sorted_rebuild(sim, random_discs):
 
 def test_pairs_when_box_grows_past_initial_grid(random_discs):
     """A Simulation built in a small box (grid capped at 2 cells) must still find all pairs
-    after set_state with a larger box (grid.grid_shape caps to 2 cells, the stencil is then 1)."""
+    after set_state with a larger box (neighbor.grid_shape caps to 2 cells, the stencil is then 1)."""
     rng = np.random.default_rng(11)
     box0 = np.array([2.5 * RL, 2.5 * RL])
     s = Simulation(CFG, random_discs(4, box0, R, 2.05 * R, rng), box0, warn=lambda *a: None)
@@ -221,7 +213,7 @@ def test_pairs_when_box_grows_past_initial_grid(random_discs):
     x[0] = [0.5 * box[0] - 0.05 * R, 0.5 * box[1]]  # in cell 0 of 2 ...
     x[1] = x[0] + [2.1 * R, 0.0]  # ... and its contact in cell 1: missed by a 1-cell stencil
     x = np.mod(x, box)
-    s.set_state(x, box)
+    s.set_state(fresh_state(x, box))
     want, _ = brute_pairs(x, box, RL)
     assert (0, 1) in want
     assert sim_pairs(s) == want
@@ -233,11 +225,12 @@ def test_scratch_slots_grow_instead_of_truncating(sim):
     rng = np.random.default_rng(5)
     box = np.array([3.0 * RL, 3.0 * RL])
     x = rng.random((NS, 2)) * box  # 24 discs in 9 list radii^2: several partners each
-    sim.set_state(x, box)
+    sim.set_state(fresh_state(x, box))
     want = sim_pairs(sim)
-    sim.slots = 1
-    sim.slot_j = ti.field(ti.i32, NS)
+    sim.nl.slots = 1
+    sim.nl.slot_j = ti.field(ti.i32, NS)
     sim._rebuild(sort=False)
-    per_disc = np.diff(sim.pair_start.to_numpy())
-    assert per_disc.max() > 1 and sim.slots > per_disc.max()
+    per_disc = np.diff(sim.nl.pair_start.to_numpy())
+    assert per_disc.max() > 1 and sim.nl.slots > per_disc.max()
     assert sim_pairs(sim) == want
+

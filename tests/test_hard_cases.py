@@ -13,7 +13,7 @@ from taichi_dem.tools.bench import dense_scene
 from taichi_dem.engine.controller import rate_cap
 from taichi_dem.protocol.estimate import estimate_run
 from taichi_dem.protocol.initial import random_loose
-from taichi_dem.engine.simulation import Simulation, SimulationError
+from taichi_dem.engine.simulation import Simulation, SimulationError, fresh_state
 
 QUIET = dict(warn=lambda *a: None)
 BASE = config.Config()
@@ -23,7 +23,7 @@ BOX = np.array([20 * R, 20 * R])
 
 def finite_state(sim):
     st = sim.state()
-    return all(np.all(np.isfinite(st[k])) for k in ("position", "velocity", "angular_velocity"))
+    return all(np.all(np.isfinite(getattr(st, k))) for k in ("position", "velocity", "angular_velocity"))
 
 
 def overlaps(sim):
@@ -36,7 +36,7 @@ def energy_bound(sim):
     its whole adhesion energy, plus the elastic energy stored at the current overlaps."""
     md = sim.model
     ov = overlaps(sim)
-    return int(sim.npairs[None]) * md.adhesion_energy + 0.5 * md.kn * float((ov**2).sum())
+    return int(sim.nl.npairs[None]) * md.adhesion_energy + 0.5 * md.kn * float((ov**2).sum())
 
 
 # ---- mu = 10: no sliding under compression -----------------------------------------------------
@@ -117,7 +117,7 @@ def test_release_at_dlvo_cap_distance(pair_sim, gap_over_R):
     """h = 0 is where the capped van der Waals force is largest (F(a_c)); just inside and just
     outside contact the force law switches branch. The pair settles at delta0 from either side."""
     sim = pair_sim
-    sim.set_state(np.array([[5 * R, 10 * R], [(7 + gap_over_R) * R, 10 * R]]), BOX)
+    sim.set_state(fresh_state(np.array([[5 * R, 10 * R], [(7 + gap_over_R) * R, 10 * R]]), BOX))
     md = sim.model
     ke = 0.0
     for _ in range(10):
@@ -157,10 +157,10 @@ def test_fast_head_on_impact_large_overlap_no_blow_up():
     assert worst > 0.3 * R  # a large overlap was reached
     assert worst < md.max_overlap
     st = sim.state()
-    dv = st["velocity"][1, 0] - st["velocity"][0, 0]
+    dv = st.velocity[1, 0] - st.velocity[0, 0]
     assert len(sim.contacts().pairs) == 0 and dv > 0  # bounced apart
-    assert abs(st["velocity"][:, 1]).max() == 0.0
-    np.testing.assert_allclose(st["velocity"].sum(0), 0.0, atol=1e-12 * v)
+    assert abs(st.velocity[:, 1]).max() == 0.0
+    np.testing.assert_allclose(st.velocity.sum(0), 0.0, atol=1e-12 * v)
 
 
 def test_head_on_impact_beyond_max_overlap_raises_with_last_good_state():
@@ -173,9 +173,9 @@ def test_head_on_impact_beyond_max_overlap_raises_with_last_good_state():
     assert "overlap exceeded numerics.max_overlap" in msg and "last good state" in msg
     st = exc.value.state
     err_step = int(msg.split("stopped at step ")[1].split(":")[0])
-    assert st["step"] < err_step
-    assert all(np.all(np.isfinite(st[k])) for k in ("position", "velocity"))
-    gap = np.linalg.norm(st["position"][1] - st["position"][0]) - 2 * R
+    assert st.step < err_step
+    assert all(np.all(np.isfinite(getattr(st, k))) for k in ("position", "velocity"))
+    gap = np.linalg.norm(st.position[1] - st.position[0]) - 2 * R
     assert gap > -0.2 * R
 
 
@@ -196,17 +196,17 @@ def test_dimers_cross_periodic_boundary_thousands_of_times():
     sim.run(60_000)
     st = sim.state()
     assert finite_state(sim)
-    t = st["time"]
+    t = st.time
     crossings = 8 * vel.sum() * t / box[0]
     assert crossings > 1500
     assert sim.contacts().pairs.tolist() == [[0, 1], [2, 3], [4, 5], [6, 7]]
     np.testing.assert_allclose(overlaps(sim), md.delta0, rtol=1e-6)
-    np.testing.assert_allclose(st["velocity"], np.tile(vel, (8, 1)), rtol=1e-9)
-    np.testing.assert_allclose(st["angular_velocity"], 0.0, atol=1e-9 * np.abs(vel).max() / R)
+    np.testing.assert_allclose(st.velocity, np.tile(vel, (8, 1)), rtol=1e-9)
+    np.testing.assert_allclose(st.angular_velocity, 0.0, atol=1e-9 * np.abs(vel).max() / R)
     expect = np.mod(x + vel * t, box)
-    dx = (st["position"] - expect + box / 2) % box - box / 2
+    dx = (st.position - expect + box / 2) % box - box / 2
     assert np.all(np.abs(dx) < 1e-6 * R)
-    assert np.all((st["position"] >= 0) & (st["position"] < box))
+    assert np.all((st.position >= 0) & (st.position < box))
 
 
 def test_gas_momentum_conserved_across_many_crossings(random_discs):
@@ -222,8 +222,8 @@ def test_gas_momentum_conserved_across_many_crossings(random_discs):
         sim.run(5000)
         assert finite_state(sim)
         st = sim.state()
-        np.testing.assert_allclose(st["velocity"].sum(0), p0, rtol=0, atol=1e-10 * scale)
-        assert np.all((st["position"] >= 0) & (st["position"] < box))
+        np.testing.assert_allclose(st.velocity.sum(0), p0, rtol=0, atol=1e-10 * scale)
+        assert np.all((st.position >= 0) & (st.position < box))
     drift = 0.01 * R / md.dt * 50_000 * md.dt
     assert drift > 30 * box[0]  # the cloud's mean motion crossed the box many times
 
@@ -244,9 +244,9 @@ def test_compression_at_maximum_rate_stays_stable():
         sim.run(2000)
         steps += 2000
         assert finite_state(sim)
-        np.testing.assert_allclose(sim.state()["rate"], -cap, rtol=1e-12)
+        np.testing.assert_allclose(sim.state().rate, -cap, rtol=1e-12)
         assert sim.kinetic_energy() < sim.n * 1e3 * md.adhesion_energy
-    t = sim.state()["time"]
+    t = sim.state().time
     assert sim.void_ratio() <= 0.25  # compressed from phi 0.3 to phi 0.8
     # at the cap throughout: e + 1 = (e0 + 1) exp(-2 cap t) (to the servo's update interval)
     assert sim.void_ratio() + 1 == pytest.approx((e0 + 1) * math.exp(-2 * cap * t), rel=1e-3)
@@ -268,7 +268,7 @@ def test_very_loose_start_aggregates_and_shrinks():
         assert finite_state(sim)
         assert sim.kinetic_energy() <= energy_bound(sim) + 1e-30
     assert sim.pressure() < p_ext  # a loose gas carries almost nothing: the box shrinks ...
-    t = sim.state()["time"]
+    t = sim.state().time
     assert sim.void_ratio() + 1 == pytest.approx((e0 + 1) * math.exp(-2 * cap * t), rel=1e-3)
     assert len(sim.contacts().pairs) >= 5  # ... and the attraction has formed aggregates
 
@@ -313,9 +313,9 @@ def _expect_stop(sim, max_steps=50_000):
     assert any(s in msg for s in ("moved more than 0.05 R", "became NaN", "overlap exceeded"))
     st = exc.value.state
     err_step = int(msg.split("stopped at step ")[1].split(":")[0])
-    assert st["step"] < err_step
+    assert st.step < err_step
     for k in ("position", "velocity", "angular_velocity", "box"):
-        assert np.all(np.isfinite(st[k])), k
+        assert np.all(np.isfinite(getattr(st, k))), k
     return st
 
 
@@ -328,7 +328,7 @@ def test_dt_just_under_two_body_limit_with_many_contacts_is_stopped():
     sim = Simulation(cfg, pos, box, **QUIET)
     st = _expect_stop(sim)
     # the last good state restarts cleanly with a safe step
-    safe = Simulation(BASE, st["position"], st["box"], **QUIET)
+    safe = Simulation(BASE, st.position, st.box, **QUIET)
     assert safe.run(200) == 200 and finite_state(safe)
 
 

@@ -33,6 +33,7 @@ from taichi_dem.protocol.program import pressure_program
 from taichi_dem.engine.model import build_model
 from taichi_dem.protocol.oedometer import Oedometer
 from taichi_dem.storage.runfile import RunReader
+from taichi_dem.state import State
 
 HERE = Path(__file__).parent
 WORKER = HERE / "_protocol_worker.py"
@@ -141,9 +142,11 @@ def _fresh_sim(cfg, snap):
     from taichi_dem.engine.simulation import Simulation
 
     sim = Simulation(cfg, snap.position, snap.box, snap.velocity, snap.angular_velocity)
-    sim.set_state(snap.position, snap.box, snap.velocity, snap.angular_velocity,
-                  history=(snap.history_pairs, snap.history_displacement), step=snap.step,
-                  time=snap.time, rate=(snap.controller["rate_x"], snap.controller["rate_y"]))
+    sim.set_state(State(position=snap.position, velocity=snap.velocity,
+                        angular_velocity=snap.angular_velocity, box=snap.box,
+                        rate=(snap.controller["rate_x"], snap.controller["rate_y"]), step=snap.step,
+                        time=snap.time, history_pairs=snap.history_pairs,
+                        history_displacement=snap.history_displacement))
     _KEEP.append(sim)
     return sim
 
@@ -180,7 +183,7 @@ def test_controller_reaches_and_holds_p_ext(name, scenes, reference):
         worst = max(worst, abs(sim.pressure() - pe) / pe)
     print(f"{name}: worst |p - p_ext| / p_ext over {4 * cfg.loading.window} further steps = {worst:.2e}")
     assert worst <= tol
-    assert int(sim.calm[None]) >= cfg.loading.window  # still calm
+    assert sim.calm >= cfg.loading.window  # still calm
 
 
 # ---------------------------------------------------------------------------------- detector
@@ -203,7 +206,7 @@ def test_detector_rejects_a_moving_state(scenes, reference):
         assert sim.run(cfg.controller.interval, stop_when_calm=True) == cfg.controller.interval
         if sim.kinetic_energy() > ld.kinetic_tol * model.energy_scale * sim.n:
             moving += 1
-            assert int(sim.calm[None]) == 0
+            assert sim.calm == 0
     assert moving >= 10
     # and run(stop_when_calm=True) does not stop within a window
     assert sim.run(ld.window, stop_when_calm=True) == ld.window
@@ -213,7 +216,7 @@ def test_detector_rejects_a_moving_state(scenes, reference):
     sim = _fresh_sim(cfg, snap)
     sim.set_servo(10 * pe, rate_cap(10 * pe, model.mass, cfg.controller.max_inertial_number))
     assert sim.run(2 * ld.window, stop_when_calm=True) == 2 * ld.window
-    assert int(sim.calm[None]) == 0
+    assert sim.calm == 0
 
 
 def test_too_small_max_steps_is_recorded_not_equilibrated(scenes, tmp_path):

@@ -48,6 +48,18 @@ def serial_kernel(backend_cfg, n: int) -> bool:
     return backend_cfg.arch == "cpu" and (backend_cfg.threads == 1 or n < PARALLEL_MIN_N)
 
 
+# Taichi keys compiled template kernels by the identity of their object arguments (a weak
+# reference for a data_oriented object); an object freed and replaced by a new one at the same
+# address could pick up kernels compiled for the old fields. Simulations, neighbour lists and
+# pair buffers are therefore kept alive for the life of the process.
+_KEEP_ALIVE: list = []
+
+
+def keep_alive(obj) -> None:
+    """Keep a data_oriented object alive for the life of the process (see above)."""
+    _KEEP_ALIVE.append(obj)
+
+
 def current() -> tuple | None:
     """(arch, threads, precision, debug) of the live Taichi runtime, or None."""
     return _current

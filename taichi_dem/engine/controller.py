@@ -1,4 +1,5 @@
-"""Stress controller: an isotropic servo on the box lengths (the oedometer loading).
+"""Stress controller: an isotropic servo on the box lengths (the oedometer loading), and the
+equilibrium criteria the Simulation tests while it runs.
 
 Each axis a strains at rate  dL_a/dt / L_a = -clip(gain * (p_ext - sigma_aa) / p_ext, -1, 1) * rate_max,
 so the box shrinks while the internal stress (contact + DLVO pairs, i.e. including the attractive
@@ -10,6 +11,7 @@ The cap keeps the loading quasi-static: the inertial number I = rate * sqrt(m / 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
@@ -34,3 +36,22 @@ def rate_cap(p_ext: float, mass: float, max_inertial_number: float) -> float:
     if p_ext <= 0 or mass <= 0:
         raise ValueError(f"rate_cap: p_ext = {p_ext!r} N/m and mass = {mass!r} kg must be > 0")
     return max_inertial_number * math.sqrt(p_ext / mass)
+
+
+@dataclass(frozen=True)
+class EquilibriumCriteria:
+    """When a load step counts as equilibrated (config ``[loading]``): every
+    ``controller.interval`` steps, |p - p_ext| <= pressure_tol p_ext, the kinetic energy per disc
+    <= kinetic_tol Model.energy_scale and max |box strain rate| <= rate_tol rate_max must all
+    hold, for ``window`` consecutive steps."""
+
+    pressure_tol: float  # -, relative pressure error
+    kinetic_tol: float  # -, kinetic energy per disc in units of Model.energy_scale
+    rate_tol: float  # -, box strain rate in units of the rate cap
+    window: int  # steps
+
+    @classmethod
+    def from_config(cls, loading) -> EquilibriumCriteria:
+        """The criteria of a config's ``[loading]`` section."""
+        return cls(pressure_tol=loading.pressure_tol, kinetic_tol=loading.kinetic_tol,
+                   rate_tol=loading.rate_tol, window=loading.window)

@@ -1,48 +1,59 @@
 """The Simulation: Taichi fields and kernels of the cohesive-disc DEM in a periodic box.
 
+The Simulation owns the particle state (positions, velocities, spins, forces, box and its strain
+rate), the step kernels and the measurements; the neighbour list, with its cell grid, pair
+buffer and skin test, is a :class:`~taichi_dem.engine.neighbor.NeighborList` of its own
+(``self.nl``). Static parameters live in the :class:`~taichi_dem.engine.model.Model`; terms
+switched off there (DLVO, tangential contact, rotation) are compiled out with ``ti.static``.
+The servo gain and the :class:`~taichi_dem.engine.controller.EquilibriumCriteria` are read from
+the config once, in ``__init__``, and enter the kernels as constants.
+
 Order of one step (velocity Verlet, dt from the Model):
 
 1. ``kick_drift`` (per disc): v += dt/2 F/m, w += dt/2 T/I; box *= s and x <- (x + v dt) * s,
    with s = 1 + rate dt the affine box scaling of this step (homogeneous remapping; v is the
    peculiar velocity); wrap x into the new box.
-2. ``pair_forces`` (listed pairs i < j, in blocks of LANES pairs computed as SIMD vectors):
-   minimum-image branch, gap h = r - 2R; DLVO (eq. 1, capped at a_c, switched off smoothly at
-   h_cut) plus, for h < 0, the normal spring-dashpot and the tangential spring-dashpot-slider
-   with per-pair history (relative velocity includes the affine part rate * branch). Each pair
-   writes its force on i and its torque into the pair buffer (no atomics).
+2. ``pair_forces`` (the pairs i < j of the neighbour list, in blocks of LANES pairs computed as
+   SIMD vectors): minimum-image branch, gap h = r - 2R; DLVO (eq. 1, capped at a_c, switched off
+   smoothly at h_cut) plus, for h < 0, the normal spring-dashpot and the tangential
+   spring-dashpot-slider with per-pair history (relative velocity includes the affine part
+   rate * branch). Each pair writes its force on i and its torque into the list's pair buffer
+   (no atomics).
 3. ``kick_check`` (per disc): gathers the forces of its pairs from the pair buffer in a fixed
-   order (atomic-free, deterministic); v += dt/2 F/m, w += dt/2 T/I; NaN / speed guards;
-   predicts the next step's displacement since the last list build and raises the rebuild flag
-   if the skin would be used up.
+   order (the list's j-list, then its own pairs: atomic-free, deterministic); v += dt/2 F/m,
+   w += dt/2 T/I; NaN / speed guards; predicts the next step's displacement since the list
+   build and raises the rebuild flag if it exceeds the list's skin threshold.
 4. ``end_of_step`` (serial): step and time counters; every ``controller.interval`` steps the
    stress tensor, kinetic energy, the overlap guard, the stress servo (``controller.py``) and
-   the equilibrium counter.
+   the equilibrium counter; the list's skin threshold for the new box and rate.
 
 Steps run inside one kernel call per chunk. The serial kernel (``backend.kernel``, the default
 on the CPU below ``backend.PARALLEL_MIN_N`` discs) loops over steps inside one call with serial
 loops: no per-step launch or thread-pool cost. The parallel kernel is one call per step whose
 loops are parallel. A chunk ends at its step count, when the neighbour list must be rebuilt, on an
-error, or (if asked) when the equilibrium criteria have held for a window. Both kernels give
-bitwise identical results.
+error, or (if asked) when the equilibrium criteria have held for a window. The rebuild (discs
+sorted by cell every ``numerics.sort_every`` rebuilds, tangential history carried across) is
+done at the start of the next chunk. Both kernels give bitwise identical results.
 
-Static parameters live in the :class:`~taichi_dem.engine.model.Model`; terms switched off there (DLVO,
-tangential contact, rotation) are compiled out with ``ti.static``.
+This module is over 500 lines: it is one ``@ti.data_oriented`` class whose step kernels, state
+transfer and measurements all work on the same fields.
 """
 
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
 
-from taichi_dem.engine import backend
-from taichi_dem.engine import grid
 from taichi_dem.config import Config
-from taichi_dem.engine.controller import servo_rate
+from taichi_dem.engine import backend
+from taichi_dem.engine.controller import EquilibriumCriteria, servo_rate
 from taichi_dem.engine.forces import (dlvo_force, dlvo_force_tabulated, dlvo_table_np, normal_contact_force,
                      tangential_force)
 from taichi_dem.engine.model import Model, build_model, warn_stderr
+from taichi_dem.engine.neighbor import NeighborList, min_image_inside
+from taichi_dem.geometry import minimum_image, unit_tangent
+from taichi_dem.state import Contacts, State
 
 LANES = 8  # pairs per SIMD block in the pair loop (8: 192 us, 4: 217 us, 1: 366 us here)
 
@@ -61,55 +72,20 @@ _ERR_TEXT = {
 
 
 class SimulationError(RuntimeError):
-    """The run blew up or broke an invariant; ``state`` holds the last good state (numpy)."""
+    """The run blew up or broke an invariant; ``state`` holds the last good state."""
 
-    def __init__(self, message: str, state: dict | None = None):
+    def __init__(self, message: str, state: State | None = None):
         super().__init__(message)
         self.state = state
 
 
-def _min_image_np(d, box):
-    return d - box * np.round(d / box)
-
-
-def _tangent(d):
-    """Unit tangents t = (-n_y, n_x) (M, 2) of branch vectors d (M, 2)."""
-    n = d / np.linalg.norm(d, axis=1, keepdims=True)
-    return np.stack([-n[:, 1], n[:, 0]], axis=1)
-
-
-@dataclass
-class Contacts:
-    """Touching pairs (gap h < 0) with original disc ids i < j (numpy arrays)."""
-
-    pairs: np.ndarray  # (M, 2) int64
-    normal_force: np.ndarray  # (M,) N, total normal force (contact + DLVO), positive repulsive
-    tangential_force: np.ndarray  # (M,) N, force on i along t = (-n_y, n_x)
-    branch: np.ndarray  # (M, 2) m, minimum-image x_j - x_i
-
-
-# Taichi keys compiled template kernels by the identity of their object arguments; an object
-# freed and replaced by a new one at the same address could pick up kernels compiled for the old
-# fields. Simulations and pair buffers are therefore kept alive for the life of the process.
-_KEEP_ALIVE: list = []
-
-
-@ti.data_oriented
-class PairBuffer:
-    """Fixed-capacity per-pair storage; replaced by a larger one when the list overflows."""
-
-    def __init__(self, capacity: int, fp):
-        _KEEP_ALIVE.append(self)
-        self.capacity = int(capacity)
-        c = self.capacity
-        self.pair_i = ti.field(ti.i32, c)  # first disc (internal index)
-        self.pair_j = ti.field(ti.i32, c)  # second disc, j > i
-        self.xi = ti.field(fp, c)  # tangential spring stretch along t, m
-        self.force = ti.Vector.field(2, fp, c)  # force on i, N
-        self.torque = ti.field(fp, c)  # R f_t: torque on both discs, N m (parallel kernel only)
-        self.jlist = ti.field(ti.i32, c)  # pair ids grouped by their second disc
-        self.old_j = ti.field(ti.i32, c)  # the previous list (for history transfer)
-        self.old_xi = ti.field(fp, c)
+def fresh_state(position, box, velocity=None, angular_velocity=None) -> State:
+    """A new scene: position (N, 2) m, box (2,) m, velocity (N, 2) m/s and angular_velocity
+    (N,) rad/s (at rest if not given), at step 0 and time 0, no box strain rate, no history."""
+    n = len(position)
+    return State(position=position, velocity=np.zeros((n, 2)) if velocity is None else velocity,
+                 angular_velocity=np.zeros(n) if angular_velocity is None else angular_velocity,
+                 box=box, rate=np.zeros(2))
 
 
 @ti.data_oriented
@@ -117,27 +93,30 @@ class Simulation:
     """N equal discs in a doubly periodic box that can change size (see module docstring).
 
     ``position`` (N, 2) m inside [0, Lx) x [0, Ly), ``box`` (Lx, Ly) m, optional ``velocity``
-    (N, 2) m/s and ``angular_velocity`` (N,) rad/s. Taichi must be initialised first
-    (:func:`taichi_dem.engine.backend.init`).
+    (N, 2) m/s and ``angular_velocity`` (N,) rad/s: a fresh scene (:func:`fresh_state`; load
+    any other :class:`~taichi_dem.state.State` with :meth:`set_state`). Taichi must be
+    initialised first (:func:`taichi_dem.engine.backend.init`).
     """
 
     def __init__(self, cfg: Config, position, box, velocity=None, angular_velocity=None,
                  model: Model | None = None, *, warn=warn_stderr):
         if backend.current() is None:
             raise RuntimeError("Taichi is not initialised: call taichi_dem.engine.backend.init(...) first")
-        _KEEP_ALIVE.append(self)
-        self.cfg = cfg
-        self.model = model or build_model(cfg, warn=warn)
+        backend.keep_alive(self)
+        self.model = md = model or build_model(cfg, warn=warn)
         position = np.asarray(position, dtype=np.float64)
         self.n = n = int(position.shape[0])
         if position.shape != (n, 2) or n < 2:
             raise ValueError(f"position has shape {position.shape}: need (N, 2) with N >= 2")
+        self._check_box(np.asarray(box, dtype=np.float64))
         self.serial = backend.serial_kernel(cfg.backend, n)  # the step loop runs inside one kernel
         self.fp = ti.f64 if cfg.numerics.precision == "f64" else ti.f32
         fp = self.fp
-        self.dt = self.model.dt
-        self.interval = cfg.controller.interval
-        self.window = cfg.loading.window
+        self.dt = md.dt
+        self.interval = cfg.controller.interval  # steps between stress measurements
+        self.gain = cfg.controller.gain  # servo gain, in units of the rate cap per relative error
+        self.criteria = EquilibriumCriteria.from_config(cfg.loading)
+        self.kinetic_max = self.criteria.kinetic_tol * md.energy_scale * n  # J, whole system
         self.sort_every = cfg.numerics.sort_every
         self.chunk = cfg.numerics.chunk
         # particle state
@@ -146,66 +125,42 @@ class Simulation:
         self.omega = ti.field(fp, n)  # rad/s
         self.force = ti.Vector.field(2, fp, n)  # N
         self.torque = ti.field(fp, n)  # N m
-        self.x_ref = ti.Vector.field(2, fp, n)  # position at the last list build, m
         self.particle_id = ti.field(ti.i32, n)  # original id of internal slot
-        self.old_of_new = ti.field(ti.i32, n)
         self._good_x = ti.Vector.field(2, fp, n)  # state at the start of the current chunk
         self._good_v = ti.Vector.field(2, fp, n)
         self._good_w = ti.field(fp, n)
         self._good_id = ti.field(ti.i32, n)
         self._good_box = ti.Vector.field(2, fp, ())
+        self._good_rate = ti.Vector.field(2, fp, ())
         self._good_step = ti.field(ti.i64, ())
         self._good_time = ti.field(ti.f64, ())
         self._tmp_v = ti.Vector.field(2, fp, n)
         self._tmp_s = ti.field(fp, n)
         self._tmp_i = ti.field(ti.i32, n)
-        self.pair_start = ti.field(ti.i32, n + 1)
-        self.old_start = ti.field(ti.i32, n + 1)
-        self.jstart = ti.field(ti.i32, n + 1)
-        self.jcursor = ti.field(ti.i32, n)
         # box and global scalars
         self.box = ti.Vector.field(2, fp, ())  # (Lx, Ly), m
-        self.box_ref = ti.Vector.field(2, fp, ())  # box at the last list build, m
         self.rate = ti.Vector.field(2, fp, ())  # box strain rate dL/L/dt, 1/s
-        self.stress = ti.Vector.field(3, ti.f64, ())  # (sxx, syy, sxy), N/m, compressive positive
-        self.kinetic = ti.field(ti.f64, ())  # J
-        self.p_ext = ti.field(ti.f64, ())  # N/m
-        self.rate_max = ti.field(ti.f64, ())  # 1/s
-        self.servo_on = ti.field(ti.i32, ())
-        self.calm = ti.field(ti.i32, ())  # steps the equilibrium criteria have held
-        self.disp_thr2 = ti.field(ti.f64, ())  # squared displacement allowed before rebuild, m^2
-        self.npairs = ti.field(ti.i32, ())
-        self.step = ti.field(ti.i64, ())
-        self.time = ti.field(ti.f64, ())
-        self.stop = ti.field(ti.i32, ())
-        self.err = ti.field(ti.i32, ())
-        self.err_value = ti.field(ti.f64, ())
-        self.err_index = ti.field(ti.i32, ())
-        # grid
-        box = np.asarray(box, dtype=np.float64)
-        self._check_box(box)
-        # grid cap per axis from N alone (not from the box), so the grid, and with it the pair
-        # order and every floating-point sum, depends only on the current box (bitwise resume)
-        cap = max(8, math.isqrt(4 * n))
-        self.max_cells = (cap, cap)
-        ncell = self.max_cells[0] * self.max_cells[1]
-        self.cell_of = ti.field(ti.i32, n)
-        self.cell_start = ti.field(ti.i32, ncell + 1)
-        self.cell_cursor = ti.field(ti.i32, ncell + 1)
-        self.cell_items = ti.field(ti.i32, n)
-        self.slots = 12  # scratch slots per disc for the list build (grows on overflow)
-        self.slot_j = ti.field(ti.i32, n * self.slots)
-        md = self.model
+        self._stress = ti.Vector.field(3, ti.f64, ())  # (sxx, syy, sxy), N/m, compressive positive
+        self._kinetic = ti.field(ti.f64, ())  # J
+        self._p_ext = ti.field(ti.f64, ())  # N/m
+        self._rate_max = ti.field(ti.f64, ())  # 1/s
+        self._servo_on = ti.field(ti.i32, ())
+        self._calm = ti.field(ti.i32, ())  # steps the equilibrium criteria have held
+        self._step = ti.field(ti.i64, ())
+        self._time = ti.field(ti.f64, ())  # s
+        self._stop = ti.field(ti.i32, ())
+        self._err = ti.field(ti.i32, ())
+        self._err_value = ti.field(ti.f64, ())
+        self._err_index = ti.field(ti.i32, ())
         ntab = max(md.dlvo_table, 1)
         self.dlvo_table = ti.field(fp, ntab + 1)  # N, DLVO force at h = k h_cut / n
         self.inv_dh = ntab / md.h_cut if md.h_cut > 0 else 0.0  # 1/m
         if md.dlvo_table > 0:
             self.dlvo_table.from_numpy(dlvo_table_np(ntab, md.vdw, md.edl, md.kappa, md.a_c, md.h_on,
                                                      md.h_cut).astype(self._np_fp))
-        self.pb = PairBuffer(max(64, cfg.numerics.pair_capacity * n), fp)
-        self.rebuilds = 0
-        self.grows = 0
-        self.set_state(position, box, velocity, angular_velocity)
+        self.nl = NeighborList(n, md.r_list, md.skin, self.dt, fp, self.serial,
+                               cfg.numerics.pair_capacity, LANES)
+        self.set_state(fresh_state(position, box, velocity, angular_velocity))
 
     # ------------------------------------------------------------------ state in and out
     def _check_box(self, box):
@@ -216,71 +171,51 @@ class Simulation:
                 f"box = {box.tolist()} m is smaller than 2 r_list = {2 * self.model.r_list:.4g} m "
                 "(cut-off plus skin): minimum-image pairs would not be unique")
 
-    def set_state(self, position, box, velocity=None, angular_velocity=None, history=None,
-                  step: int = 0, time: float = 0.0, rate=(0.0, 0.0)):
-        """Load a state (original id order); ``history`` = (pairs (H,2), displacement (H,2))."""
+    def set_state(self, state: State):
+        """Load a :class:`~taichi_dem.state.State` (original id order): discs, box, box strain
+        rate, step, time and tangential history. Resets the equilibrium counter."""
         n = self.n
-        position = np.asarray(position, dtype=np.float64)
-        box = np.asarray(box, dtype=np.float64)
+        if state.n != n:
+            raise ValueError(f"state has {state.n} discs: this Simulation has N = {n}")
+        box = state.box
         self._check_box(box)
-        velocity = np.zeros((n, 2)) if velocity is None else np.asarray(velocity, dtype=np.float64)
-        omega = np.zeros(n) if angular_velocity is None else np.asarray(angular_velocity, float)
-        for name, arr, shape in (("position", position, (n, 2)), ("velocity", velocity, (n, 2)),
-                                 ("angular_velocity", omega, (n,))):
-            if arr.shape != shape or not np.all(np.isfinite(arr)):
-                raise ValueError(f"{name}: shape {arr.shape}, need finite values of shape {shape}")
-        position = np.mod(position, box)
+        for name in ("position", "velocity", "angular_velocity"):
+            arr = getattr(state, name)
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"state.{name}: shape {arr.shape}, need finite values (no NaN or inf)")
+        position = np.mod(state.position, box)
         self.position.from_numpy(position.astype(self._np_fp))
-        self.velocity.from_numpy(velocity.astype(self._np_fp))
-        self.omega.from_numpy(omega.astype(self._np_fp))
+        self.velocity.from_numpy(state.velocity.astype(self._np_fp))
+        self.omega.from_numpy(state.angular_velocity.astype(self._np_fp))
         self.particle_id.from_numpy(np.arange(n, dtype=np.int32))
         self.box[None] = box.tolist()
-        self.rate[None] = list(rate)
-        self.step[None] = int(step)
-        self.time[None] = float(time)
-        self.stop[None] = 0
-        self.err[None] = 0
-        self.calm[None] = 0
-        # history given in original ids -> "old list" in CSR form so the normal transfer applies
-        self.npairs[None] = 0
-        hp = np.zeros((0, 2), np.int64) if history is None else np.asarray(history[0], np.int64)
-        hd = np.zeros((0, 2)) if history is None else np.asarray(history[1], np.float64)
-        self._load_old_history(hp, hd, position, box)
-        self.rebuilds = 0  # the disc-sort schedule counts rebuilds since the last set_state
+        self.rate[None] = state.rate.tolist()
+        self._step[None] = state.step
+        self._time[None] = state.time
+        self._stop[None] = 0
+        self._err[None] = 0
+        self._calm[None] = 0
+        # history given in original ids -> "previous list" so the normal transfer applies
+        self.nl.npairs[None] = 0
+        self._load_history(state.history_pairs, state.history_displacement, position, box)
+        self.nl.reset_counters()  # the disc-sort schedule counts rebuilds since set_state
         self._pending_rebuild = False
         self._rebuild(sort=False, keep_old=True)
-        self._compute_forces(self.pb, 0)
+        self._compute_forces(self.nl.pb, 0)
         self._save_good()
 
     @property
     def _np_fp(self):
         return np.float64 if self.fp == ti.f64 else np.float32
 
-    def _load_old_history(self, pairs, disp, position, box):
-        """Write a tangential history (original ids) as the 'previous list' of the pair buffer."""
-        if len(pairs) == 0:
-            self.old_start.from_numpy(np.zeros(self.n + 1, np.int32))
-            self.old_of_new.from_numpy(np.arange(self.n, dtype=np.int32))
-            return
-        if pairs.shape[1:] != (2,) or disp.shape != (len(pairs), 2):
-            raise ValueError(f"history: pairs {pairs.shape} and displacement {disp.shape} must be (H,2)")
+    def _load_history(self, pairs, disp, position, box):
+        """Hand a tangential history (pairs (H, 2) original ids, stretch vectors (H, 2) m) to the
+        neighbour list as its previous list: scalar stretches along each pair's tangent."""
         i = np.minimum(pairs[:, 0], pairs[:, 1])
         j = np.maximum(pairs[:, 0], pairs[:, 1])
-        xi = np.einsum("ij,ij->i", disp, _tangent(_min_image_np(position[j] - position[i], box)))
+        xi = np.einsum("ij,ij->i", disp, unit_tangent(minimum_image(position[j] - position[i], box)))
         order = np.lexsort((j, i))
-        i, j, xi = i[order], j[order], xi[order]
-        if len(i) > self.pb.capacity:
-            self.pb = PairBuffer(int(1.5 * len(i)), self.fp)
-        start = np.zeros(self.n + 1, np.int64)
-        np.add.at(start, i + 1, 1)
-        self.old_start.from_numpy(np.cumsum(start).astype(np.int32))
-        oj = np.zeros(self.pb.capacity, np.int32)
-        ox = np.zeros(self.pb.capacity, self._np_fp)
-        oj[: len(j)] = j
-        ox[: len(xi)] = xi
-        self.pb.old_j.from_numpy(oj)
-        self.pb.old_xi.from_numpy(ox)
-        self.old_of_new.from_numpy(np.arange(self.n, dtype=np.int32))
+        self.nl.load_history(i[order], j[order], xi[order])
 
     def _order(self):
         """inverse permutation: internal slot of each original id."""
@@ -289,27 +224,43 @@ class Simulation:
         inv[pid] = np.arange(self.n, dtype=pid.dtype)
         return inv
 
-    def state(self, history: bool = True) -> dict:
-        """Current state as numpy arrays in original id order (copies); ``history=False`` skips
-        the tangential history (cheaper, e.g. for a frame)."""
+    def state(self, history: bool = True) -> State:
+        """Current state in original id order (copies); ``history=False`` leaves the tangential
+        history empty (cheaper, e.g. for a frame)."""
         inv = self._order()
-        return {
-            "position": self.position.to_numpy().astype(np.float64)[inv],
-            "velocity": self.velocity.to_numpy().astype(np.float64)[inv],
-            "angular_velocity": self.omega.to_numpy().astype(np.float64)[inv],
-            "box": self.box.to_numpy().astype(np.float64),
-            "rate": self.rate.to_numpy().astype(np.float64),
-            "step": int(self.step[None]),
-            "time": float(self.time[None]),
-            "history": self.history() if history else None,
-        }
+        hp, hd = self.history() if history else (None, None)
+        return State(position=self.position.to_numpy().astype(np.float64)[inv],
+                     velocity=self.velocity.to_numpy().astype(np.float64)[inv],
+                     angular_velocity=self.omega.to_numpy().astype(np.float64)[inv],
+                     box=self.box.to_numpy().astype(np.float64),
+                     rate=self.rate.to_numpy().astype(np.float64), step=self.step,
+                     time=self.time, history_pairs=hp, history_displacement=hd)
+
+    @property
+    def step(self) -> int:
+        """Global step count."""
+        return int(self._step[None])
+
+    @property
+    def time(self) -> float:
+        """Simulated time, s."""
+        return float(self._time[None])
+
+    @property
+    def calm(self) -> int:
+        """Steps the equilibrium criteria have held (a multiple of ``controller.interval``)."""
+        return int(self._calm[None])
+
+    @calm.setter
+    def calm(self, steps: int):
+        self._calm[None] = int(steps)
 
     def _pair_arrays(self):
         """Listed pairs: (i, j) original ids, branch x_j - x_i (M, 2) m, force on i (M, 2) N,
         tangential stretch (M,) m."""
-        k = int(self.npairs[None])
+        k = int(self.nl.npairs[None])
         pid = self.particle_id.to_numpy().astype(np.int64)
-        pb = self.pb
+        pb = self.nl.pb
         i, j = pid[pb.pair_i.to_numpy()[:k]], pid[pb.pair_j.to_numpy()[:k]]
         return (i, j, self._branch(i, j), pb.force.to_numpy()[:k].astype(np.float64),
                 pb.xi.to_numpy()[:k].astype(np.float64))
@@ -324,12 +275,12 @@ class Simulation:
         d = np.where(swap[:, None], -d, d)
         i, j = np.minimum(i, j), np.maximum(i, j)
         order = np.lexsort((j, i))
-        return np.stack([i, j], 1)[order], (xi[:, None] * _tangent(d))[order]
+        return np.stack([i, j], 1)[order], (xi[:, None] * unit_tangent(d))[order]
 
     def _branch(self, i, j):
         """Minimum-image x_j - x_i (M, 2) m for original ids i, j (numpy)."""
         pos = self.position.to_numpy().astype(np.float64)[self._order()]
-        return _min_image_np(pos[j] - pos[i], self.box.to_numpy().astype(np.float64))
+        return minimum_image(pos[j] - pos[i], self.box.to_numpy().astype(np.float64))
 
     def contacts(self) -> Contacts:
         """Touching pairs (gap < 0) with their forces, original ids, sorted by (i, j)."""
@@ -349,13 +300,12 @@ class Simulation:
 
     def coordination(self) -> np.ndarray:
         """Number of touching neighbours of each disc (N,), original id order."""
-        c = self.contacts()
-        return np.bincount(c.pairs.ravel(), minlength=self.n)
+        return self.contacts().coordination(self.n)
 
     def stress_tensor(self) -> np.ndarray:
         """2D stress (2, 2) N/m, compressive positive: contact + DLVO pairs + kinetic part."""
         self._measure()
-        s = self.stress.to_numpy()
+        s = self._stress.to_numpy()
         return np.array([[s[0], s[2]], [s[2], s[1]]])
 
     def pressure(self) -> float:
@@ -365,7 +315,7 @@ class Simulation:
     def kinetic_energy(self) -> float:
         """Translational + rotational kinetic energy (J)."""
         self._measure()
-        return float(self.kinetic[None])
+        return float(self._kinetic[None])
 
     def void_ratio(self) -> float:
         """e = (A_box - N pi R^2) / (N pi R^2)."""
@@ -384,12 +334,12 @@ class Simulation:
     def set_servo(self, p_ext: float | None, rate_max: float = 0.0):
         """Stress servo to the external pressure p_ext (N/m) with rate cap (1/s); None = off."""
         if p_ext is None:
-            self.servo_on[None] = 0
+            self._servo_on[None] = 0
         else:
-            self.servo_on[None] = 1
-            self.p_ext[None] = float(p_ext)
-            self.rate_max[None] = float(rate_max)
-        self.calm[None] = 0
+            self._servo_on[None] = 1
+            self._p_ext[None] = float(p_ext)
+            self._rate_max[None] = float(rate_max)
+        self._calm[None] = 0
 
     def set_rate(self, rate):
         """Prescribed box strain rate (rx, ry) (1/s) while the servo is off."""
@@ -406,21 +356,21 @@ class Simulation:
         while done < steps:
             if self._pending_rebuild:
                 self._pending_rebuild = False
-                self._rebuild(sort=(self.rebuilds % self.sort_every == 0))
+                self._rebuild(sort=(self.nl.rebuilds % self.sort_every == 0))
             self._save_good()
             want = min(self.chunk, steps - done)
             if self.serial:
-                k = self._advance_serial(self.pb, want, int(stop_when_calm))
+                k = self._advance_serial(self.nl.pb, want, int(stop_when_calm))
             else:
                 k = 0
                 while k < want:
-                    code = self._step_parallel(self.pb, int(stop_when_calm))
+                    code = self._step_parallel(self.nl.pb, int(stop_when_calm))
                     k += 1
                     if code != 0:
                         break
             done += k
-            code = int(self.stop[None])
-            self.stop[None] = 0
+            code = int(self._stop[None])
+            self._stop[None] = 0
             if code & STOP_ERROR:
                 self._raise_error()
             if code & STOP_REBUILD:
@@ -430,11 +380,11 @@ class Simulation:
         return done
 
     def _raise_error(self):
-        code, val, idx = int(self.err[None]), float(self.err_value[None]), int(self.err_index[None])
+        code, val, idx = int(self._err[None]), float(self._err_value[None]), int(self._err_index[None])
         last = self.last_good_state()
-        msg = (f"simulation stopped at step {int(self.step[None])}: {_ERR_TEXT.get(code, code)} "
+        msg = (f"simulation stopped at step {self.step}: {_ERR_TEXT.get(code, code)} "
                f"(value {val:.4g}, disc/pair {idx}; dt = {self.dt:.4g} s, stability limit "
-               f"{self.model.dt_limit:.4g} s). The last good state (step {last['step']}) is "
+               f"{self.model.dt_limit:.4g} s). The last good state (step {last.step}) is "
                "attached to this error and kept by the run loop.")
         raise SimulationError(msg, state=last)
 
@@ -448,82 +398,36 @@ class Simulation:
             self._good_w[i] = self.omega[i]
             self._good_id[i] = self.particle_id[i]
         self._good_box[None] = self.box[None]
-        self._good_step[None] = self.step[None]
-        self._good_time[None] = self.time[None]
+        self._good_rate[None] = self.rate[None]
+        self._good_step[None] = self._step[None]
+        self._good_time[None] = self._time[None]
 
-    def last_good_state(self) -> dict:
+    def last_good_state(self) -> State:
         """The state saved at the start of the last chunk (original id order, no history)."""
         pid = self._good_id.to_numpy()
         inv = np.empty_like(pid)
         inv[pid] = np.arange(self.n, dtype=pid.dtype)
-        return {
-            "position": self._good_x.to_numpy().astype(np.float64)[inv],
-            "velocity": self._good_v.to_numpy().astype(np.float64)[inv],
-            "angular_velocity": self._good_w.to_numpy().astype(np.float64)[inv],
-            "box": self._good_box.to_numpy().astype(np.float64),
-            "step": int(self._good_step[None]),
-            "time": float(self._good_time[None]),
-        }
+        return State(position=self._good_x.to_numpy().astype(np.float64)[inv],
+                     velocity=self._good_v.to_numpy().astype(np.float64)[inv],
+                     angular_velocity=self._good_w.to_numpy().astype(np.float64)[inv],
+                     box=self._good_box.to_numpy().astype(np.float64),
+                     rate=self._good_rate.to_numpy().astype(np.float64),
+                     step=int(self._good_step[None]), time=float(self._good_time[None]))
 
     # ------------------------------------------------------------------ neighbour list
     def _rebuild(self, sort: bool, keep_old: bool = False):
-        """Rebuild the half list; carries tangential history across; grows the buffer if full."""
-        if not keep_old:
-            self._copy_to_old(self.pb)
+        """Rebuild the neighbour list, first sorting the discs by cell if ``sort``; the
+        tangential history is carried across (``keep_old``: set_state loaded the previous
+        list)."""
         box = self.box.to_numpy().astype(np.float64)
         self._check_box(box)
-        ncx, ncy = grid.grid_shape(box, self.model.r_list, self.max_cells)
+        if not keep_old:
+            self.nl.keep_previous()
         if sort:
-            grid.bin_discs(self.position, self.box, self.n, ncx, ncy, self.cell_of,
-                           self.cell_start, self.cell_cursor, self.cell_items, self.serial)
-            self._permute(self.cell_items)
-        elif not keep_old:
-            self._identity_map()
-        grid.bin_discs(self.position, self.box, self.n, ncx, ncy, self.cell_of, self.cell_start,
-                       self.cell_cursor, self.cell_items, self.serial)
-        while True:
-            total, most = grid.build_half_list(
-                self.position, self.box, self.n, ncx, ncy, self.model.r_list, self.cell_of,
-                self.cell_start, self.cell_items, self.slot_j, self.slots, self.pair_start,
-                self.pb.pair_i, self.pb.pair_j, self.pb.capacity - LANES, self.serial)
-            if most > self.slots:  # scratch slots per disc full: grow them (never truncate)
-                self.slots = int(most * 1.5) + 1
-                self.slot_j = ti.field(ti.i32, self.n * self.slots)
-                continue
-            if total <= self.pb.capacity - LANES:  # room for the block padding
-                break
-            bigger = PairBuffer(int(total * 1.5) + 64, self.fp)
-            self._copy_old_between(self.pb, bigger)
-            self.pb = bigger
-            self.grows += 1
-        self.npairs[None] = total
-        self._transfer_history(self.pb)
-        self._build_jlist(self.pb)
-        self._reset_reference()
-        self.rebuilds += 1
-
-    @ti.kernel
-    def _copy_to_old(self, pb: ti.template()):
-        ti.loop_config(serialize=self.serial)
-        for i in range(self.n + 1):
-            self.old_start[i] = self.pair_start[i]
-        ti.loop_config(serialize=self.serial)
-        for k in range(self.npairs[None]):
-            pb.old_j[k] = pb.pair_j[k]
-            pb.old_xi[k] = pb.xi[k]
-
-    @ti.kernel
-    def _copy_old_between(self, a: ti.template(), b: ti.template()):
-        ti.loop_config(serialize=self.serial)
-        for k in range(self.old_start[self.n]):
-            b.old_j[k] = a.old_j[k]
-            b.old_xi[k] = a.old_xi[k]
-
-    @ti.kernel
-    def _identity_map(self):
-        ti.loop_config(serialize=self.serial)
-        for i in range(self.n):
-            self.old_of_new[i] = i
+            order = self.nl.cell_order(self.position, self.box, box)
+            self.nl.renumbered(order)
+            self._permute(order)
+        self.nl.build(self.position, self.box, self.rate, box)
 
     @ti.func
     def _reorder(self, field: ti.template(), tmp: ti.template(), order: ti.template()):
@@ -537,77 +441,12 @@ class Simulation:
     @ti.kernel
     def _permute(self, order: ti.template()):
         """Reorder discs: new slot k takes old slot order[k] (locality: discs sorted by cell)."""
-        ti.loop_config(serialize=self.serial)
-        for k in range(self.n):
-            self.old_of_new[k] = order[k]
         self._reorder(self.position, self._tmp_v, order)
         self._reorder(self.velocity, self._tmp_v, order)
         self._reorder(self.force, self._tmp_v, order)
         self._reorder(self.omega, self._tmp_s, order)
         self._reorder(self.torque, self._tmp_s, order)
         self._reorder(self.particle_id, self._tmp_i, order)
-
-    @ti.kernel
-    def _transfer_history(self, pb: ti.template()):
-        """New pair (a, b) takes the stretch of the same discs in the previous list, if any."""
-        ti.loop_config(serialize=self.serial)
-        for k in range(self.npairs[None]):
-            oa = self.old_of_new[pb.pair_i[k]]
-            ob = self.old_of_new[pb.pair_j[k]]
-            lo = ti.min(oa, ob)
-            hi = ti.max(oa, ob)
-            sign = 1.0 if oa < ob else -1.0  # the stretch is along t, which flips with the pair
-            xi = 0.0
-            for s in range(self.old_start[lo], self.old_start[lo + 1]):
-                if pb.old_j[s] == hi:
-                    xi = sign * pb.old_xi[s]
-            pb.xi[k] = xi
-        # pad the list to whole SIMD blocks with a dummy pair (0, 1): computed, never read
-        npairs = self.npairs[None]
-        ti.loop_config(serialize=self.serial)
-        for k in range(npairs, (npairs + LANES - 1) // LANES * LANES):
-            pb.pair_i[k] = 0
-            pb.pair_j[k] = 1
-            pb.xi[k] = 0.0
-
-    @ti.kernel
-    def _build_jlist(self, pb: ti.template()):
-        """CSR of the pairs in which each disc is the second member (serial, deterministic)."""
-        ti.loop_config(serialize=self.serial)
-        for i in range(self.n + 1):
-            self.jstart[i] = 0
-        ti.loop_config(serialize=self.serial)
-        for i in range(self.n):
-            self.jcursor[i] = 0
-        ti.loop_config(serialize=True)
-        for k in range(self.npairs[None]):
-            self.jstart[pb.pair_j[k] + 1] += 1
-        ti.loop_config(serialize=True)
-        for i in range(self.n):
-            self.jstart[i + 1] += self.jstart[i]
-        ti.loop_config(serialize=True)
-        for k in range(self.npairs[None]):
-            j = pb.pair_j[k]
-            pb.jlist[self.jstart[j] + self.jcursor[j]] = k
-            self.jcursor[j] += 1
-
-    @ti.kernel
-    def _reset_reference(self):
-        ti.loop_config(serialize=self.serial)
-        for i in range(self.n):
-            self.x_ref[i] = self.position[i]
-        self.box_ref[None] = self.box[None]
-        self._update_threshold()
-
-    @ti.func
-    def _update_threshold(self):
-        """Displacement allowed before the skin is used up: 2 d + r_list * strain < skin."""
-        L = self.box[None]
-        L0 = self.box_ref[None]
-        strain = ti.max(ti.abs(ti.log(L[0] / L0[0])), ti.abs(ti.log(L[1] / L0[1])))
-        strain += 2.0 * self.dt * ti.max(ti.abs(self.rate[None][0]), ti.abs(self.rate[None][1]))
-        thr = 0.5 * (self.model.skin - self.model.r_list * strain)
-        self.disp_thr2[None] = thr * thr if thr > 0 else -1.0
 
     # ------------------------------------------------------------------ step parts
     @ti.func
@@ -699,7 +538,7 @@ class Simulation:
         chains) than writing the buffer and gathering."""
         L = self.box[None]
         rate = self.rate[None]
-        npairs = self.npairs[None]
+        npairs = self.nl.npairs[None]
         ti.loop_config(serialize=self.serial)
         for b in range((npairs + LANES - 1) // LANES):
             self._pair_block(pb, b * LANES, hist_dt, L, rate)
@@ -710,12 +549,12 @@ class Simulation:
         (k ascending), then its own (k ascending), i.e. k ascending overall."""
         F = ti.Vector([0.0, 0.0])
         T = 0.0
-        for e in range(self.jstart[i], self.jstart[i + 1]):
+        for e in range(self.nl.jstart[i], self.nl.jstart[i + 1]):
             k = pb.jlist[e]
             F -= pb.force[k]
             if ti.static(self.model.rotation):
                 T += pb.torque[k]
-        for k in range(self.pair_start[i], self.pair_start[i + 1]):
+        for k in range(self.nl.pair_start[i], self.nl.pair_start[i + 1]):
             F += pb.force[k]
             if ti.static(self.model.rotation):
                 T += pb.torque[k]
@@ -728,7 +567,7 @@ class Simulation:
         the list build after the next drift."""
         dt = self.dt
         L = self.box[None]
-        scale = L / self.box_ref[None]
+        scale = L / self.nl.box_ref[None]
         vmax2 = (0.05 * self.model.radius / dt) ** 2
         for i in range(self.n):
             self._gather_one(pb, i)
@@ -738,14 +577,14 @@ class Simulation:
                 self.omega[i] += 0.5 * dt / self.model.inertia * self.torque[i]
             v2 = v.dot(v)
             if not (v2 <= vmax2):  # also true for NaN
-                self.err[None] = ERR_NAN if ti.math.isnan(v2) else ERR_SPEED
-                self.err_value[None] = ti.sqrt(v2) * dt / self.model.radius
-                self.err_index[None] = self.particle_id[i]
-                self.stop[None] |= STOP_ERROR
+                self._err[None] = ERR_NAN if ti.math.isnan(v2) else ERR_SPEED
+                self._err_value[None] = ti.sqrt(v2) * dt / self.model.radius
+                self._err_index[None] = self.particle_id[i]
+                self._stop[None] |= STOP_ERROR
             vn = v + 0.5 * dt / self.model.mass * self.force[i]
-            dx = grid.min_image_inside(self.position[i] - self.x_ref[i] * scale, L) + vn * dt
-            if dx.dot(dx) > self.disp_thr2[None]:
-                self.stop[None] |= STOP_REBUILD
+            dx = min_image_inside(self.position[i] - self.nl.x_ref[i] * scale, L) + vn * dt
+            if dx.dot(dx) > self.nl.disp_thr2[None]:
+                self._stop[None] |= STOP_REBUILD
 
     @ti.func
     def _measure_now(self, pb: ti.template(), guard: ti.template()):
@@ -758,14 +597,14 @@ class Simulation:
         r_min = 2.0 * self.model.radius - self.model.max_overlap
         r_min2 = r_min * r_min if r_min > 0 else -1.0
         ti.loop_config(serialize=True)
-        for k in range(self.npairs[None]):
-            d = grid.min_image_inside(self.position[pb.pair_j[k]] - self.position[pb.pair_i[k]], L)
+        for k in range(self.nl.npairs[None]):
+            d = min_image_inside(self.position[pb.pair_j[k]] - self.position[pb.pair_i[k]], L)
             if ti.static(guard):
                 if d.dot(d) < r_min2:
-                    self.err[None] = ERR_OVERLAP
-                    self.err_value[None] = (2.0 * self.model.radius - d.norm()) / self.model.radius
-                    self.err_index[None] = k
-                    self.stop[None] |= STOP_ERROR
+                    self._err[None] = ERR_OVERLAP
+                    self._err_value[None] = (2.0 * self.model.radius - d.norm()) / self.model.radius
+                    self._err_index[None] = k
+                    self._stop[None] |= STOP_ERROR
             f = pb.force[k]
             sxx -= f[0] * d[0]
             syy -= f[1] * d[1]
@@ -781,44 +620,44 @@ class Simulation:
             if ti.static(self.model.rotation):
                 ke += 0.5 * self.model.inertia * self.omega[i] ** 2
         area = L[0] * L[1]
-        self.stress[None] = ti.Vector([sxx / area, syy / area, sxy / area])
-        self.kinetic[None] = ke
+        self._stress[None] = ti.Vector([sxx / area, syy / area, sxy / area])
+        self._kinetic[None] = ke
 
     @ti.kernel
     def _measure_kernel(self, pb: ti.template()):
         self._measure_now(pb, False)
 
     def _measure(self):
-        self._measure_kernel(self.pb)
+        self._measure_kernel(self.nl.pb)
 
     @ti.func
     def _end_of_step(self, pb: ti.template(), stop_calm):
         dt = self.dt
-        self.step[None] += 1
-        self.time[None] += dt
-        if self.step[None] % self.interval == 0:
+        self._step[None] += 1
+        self._time[None] += dt
+        if self._step[None] % self.interval == 0:
             self._measure_now(pb, True)
-            s = self.stress[None]
-            if self.servo_on[None] == 1:
-                pe = self.p_ext[None]
-                rm = self.rate_max[None]
+            s = self._stress[None]
+            if self._servo_on[None] == 1:
+                pe = self._p_ext[None]
+                rm = self._rate_max[None]
                 self.rate[None] = ti.cast(ti.Vector([
-                    servo_rate(s[0], pe, self.cfg.controller.gain, rm),
-                    servo_rate(s[1], pe, self.cfg.controller.gain, rm)]), self.fp)
+                    servo_rate(s[0], pe, self.gain, rm),
+                    servo_rate(s[1], pe, self.gain, rm)]), self.fp)
                 p = 0.5 * (s[0] + s[1])
                 r = self.rate[None]
-                ok = (ti.abs(p - pe) <= self.cfg.loading.pressure_tol * pe
-                      and self.kinetic[None] <= self.cfg.loading.kinetic_tol * self.model.energy_scale * self.n
-                      and ti.max(ti.abs(r[0]), ti.abs(r[1])) <= self.cfg.loading.rate_tol * rm)
+                ok = (ti.abs(p - pe) <= self.criteria.pressure_tol * pe
+                      and self._kinetic[None] <= self.kinetic_max
+                      and ti.max(ti.abs(r[0]), ti.abs(r[1])) <= self.criteria.rate_tol * rm)
                 if ok:
-                    self.calm[None] += self.interval
+                    self._calm[None] += self.interval
                 else:
-                    self.calm[None] = 0
-                if stop_calm != 0 and self.calm[None] >= self.window:
-                    self.stop[None] |= STOP_CALM
-        self._update_threshold()
-        if self.disp_thr2[None] < 0:
-            self.stop[None] |= STOP_REBUILD
+                    self._calm[None] = 0
+                if stop_calm != 0 and self._calm[None] >= self.criteria.window:
+                    self._stop[None] |= STOP_CALM
+        self.nl.update_threshold(self.box[None], self.rate[None])
+        if self.nl.disp_thr2[None] < 0:
+            self._stop[None] |= STOP_REBUILD
 
     # ------------------------------------------------------------------ kernels
     @ti.kernel
@@ -830,7 +669,7 @@ class Simulation:
             self._kick_check_all(pb)
             self._end_of_step(pb, stop_calm)
             done += 1
-            if self.stop[None] != 0:
+            if self._stop[None] != 0:
                 break
         return done
 
@@ -840,7 +679,7 @@ class Simulation:
         self._pair_forces_all(pb, self.dt)
         self._kick_check_all(pb)
         self._end_of_step(pb, stop_calm)
-        return self.stop[None]
+        return self._stop[None]
 
     @ti.kernel
     def _compute_forces(self, pb: ti.template(), hist: ti.i32):

@@ -26,6 +26,7 @@ from taichi_dem import config as config_mod
 from taichi_dem.engine.controller import rate_cap
 from taichi_dem.engine.model import build_model
 from taichi_dem.protocol.program import pressure_program
+from taichi_dem.state import State
 
 CONTROLLER_NAMES = ["load_step", "steps_in_load", "rate_x", "rate_y", "calm", "wall_s"]
 RUN_FILE = "run.h5"
@@ -136,9 +137,11 @@ class Oedometer:
             self.state = {"load_step": 0, "steps_in_load": 0, "calm": 0, "wall_s": 0.0}
         else:
             ctl = snap.controller
-            self._reload(snap.position, snap.box, snap.velocity, snap.angular_velocity,
-                         (snap.history_pairs, snap.history_displacement), snap.step, snap.time,
-                         (ctl["rate_x"], ctl["rate_y"]), int(ctl["calm"]))
+            self._reload(State(position=snap.position, velocity=snap.velocity,
+                               angular_velocity=snap.angular_velocity, box=snap.box,
+                               rate=(ctl["rate_x"], ctl["rate_y"]), step=snap.step, time=snap.time,
+                               history_pairs=snap.history_pairs,
+                               history_displacement=snap.history_displacement), int(ctl["calm"]))
             if snap.kind == "load_step":  # that load step is done: start the next one
                 self.state = {"load_step": snap.load_step + 1, "steps_in_load": 0, "calm": 0,
                               "wall_s": 0.0}
@@ -155,10 +158,9 @@ class Oedometer:
             self.frames = FrameWriter(self.out, every=out.frame_every, size=out.frame_size,
                                       radius=self.cfg.physics.radius)
 
-    def _reload(self, position, box, velocity, omega, history, step, time_s, rate, calm):
-        self.sim.set_state(position, box, velocity, omega, history=history, step=step,
-                           time=time_s, rate=rate)
-        self.sim.calm[None] = calm
+    def _reload(self, state: State, calm: int):
+        self.sim.set_state(state)
+        self.sim.calm = calm
 
     # ------------------------------------------------------------------ snapshots
     def _snapshot(self, kind: str):
@@ -167,20 +169,22 @@ class Oedometer:
         sim = self.sim
         st = sim.state()
         c = sim.contacts()
-        hp, hd = st["history"]
+        hp, hd = st.history_pairs, st.history_displacement
         ctl = {"load_step": self.state["load_step"], "steps_in_load": self.state["steps_in_load"],
-               "rate_x": st["rate"][0], "rate_y": st["rate"][1], "calm": int(sim.calm[None]),
+               "rate_x": st.rate[0], "rate_y": st.rate[1], "calm": sim.calm,
                "wall_s": self.state["wall_s"]}
-        snap = Snapshot(step=st["step"], time=st["time"], load_step=self.state["load_step"],
-                        kind=kind, box=st["box"], position=st["position"],
-                        velocity=st["velocity"], angular_velocity=st["angular_velocity"],
+        snap = Snapshot(step=st.step, time=st.time, load_step=self.state["load_step"],
+                        kind=kind, box=st.box, position=st.position,
+                        velocity=st.velocity, angular_velocity=st.angular_velocity,
                         contact_pairs=c.pairs, contact_normal_force=c.normal_force,
                         contact_tangential_force=c.tangential_force, contact_branch=c.branch,
                         history_pairs=hp, history_displacement=hd, controller=ctl)
         index = self.writer.write_snapshot(snap)
         # canonical restart point: continue from exactly what was written (see module docstring)
-        self._reload(snap.position, snap.box, snap.velocity, snap.angular_velocity, (hp, hd),
-                     snap.step, snap.time, st["rate"], ctl["calm"])
+        self._reload(State(position=snap.position, velocity=snap.velocity,
+                           angular_velocity=snap.angular_velocity, box=snap.box, rate=st.rate,
+                           step=snap.step, time=snap.time, history_pairs=hp,
+                           history_displacement=hd), ctl["calm"])
         return index, snap
 
     def _frame(self, snap, name=None):
@@ -216,8 +220,8 @@ class Oedometer:
 
     def _status(self, k: int, p_ext: float, rate_steps: float) -> str:
         sim = self.sim
-        p = float(np.trace(sim.stress_tensor())) / 2  # one measurement for p and KE
-        ke = float(sim.kinetic[None]) / (sim.n * self.model.energy_scale)
+        p = float(np.trace(sim.stress_tensor())) / 2
+        ke = sim.kinetic_energy() / (sim.n * self.model.energy_scale)
         done = [r["steps"] for r in self.rows]
         left = len(self.program) - k
         eta = (np.mean(done) * left - self.state["steps_in_load"]) / rate_steps if done and rate_steps > 0 else float("nan")
@@ -242,11 +246,11 @@ class Oedometer:
                 calm = self.state["calm"]
                 sim.set_servo(p_ext, rate_cap(p_ext, self.model.mass,
                                               self.cfg.controller.max_inertial_number))
-                sim.calm[None] = calm
+                sim.calm = calm
                 self.progress.event(f"load step {k + 1}/{len(self.program)}: p_ext = {p_ext:.4g} N/m")
                 equilibrated = False
                 while self.state["steps_in_load"] < ld.max_steps:
-                    step = int(sim.step[None])
+                    step = sim.step
                     targets = [ld.max_steps - self.state["steps_in_load"]]
                     for every in (out.snapshot_every, out.frame_every if self.frames else 0):
                         if every > 0:
@@ -257,8 +261,8 @@ class Oedometer:
                     dt = time.perf_counter() - t0
                     self.state["steps_in_load"] += done
                     self.state["wall_s"] += dt
-                    step = int(sim.step[None])
-                    if int(sim.calm[None]) >= ld.window:
+                    step = sim.step
+                    if sim.calm >= ld.window:
                         equilibrated = True
                         break
                     snap = None
@@ -277,7 +281,9 @@ class Oedometer:
                     f"steps = {row['steps']}, wall = {row['wall_s']:.1f} s")
         except SimulationError as exc:
             last = exc.state
-            np.savez(self.out / "last_good_state.npz", **{k: v for k, v in last.items()})
+            np.savez(self.out / "last_good_state.npz", position=last.position,
+                     velocity=last.velocity, angular_velocity=last.angular_velocity, box=last.box,
+                     step=last.step, time=last.time)
             self.progress.event(f"ERROR: {exc} Saved it to {self.out / 'last_good_state.npz'}; "
                                 "the run file keeps every snapshot written so far (--resume "
                                 "restarts from the last one).")
@@ -292,7 +298,7 @@ class Oedometer:
         from types import SimpleNamespace
 
         st, c = self.sim.state(history=False), self.sim.contacts()
-        return SimpleNamespace(step=st["step"], position=st["position"], box=st["box"],
+        return SimpleNamespace(step=st.step, position=st.position, box=st.box,
                                contact_pairs=c.pairs, contact_normal_force=c.normal_force,
                                contact_branch=c.branch)
 

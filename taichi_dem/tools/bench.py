@@ -43,11 +43,11 @@ def _bench_config(n: int, arch: str, threads: int, kernel: str):
                                                       "kernel": kernel})
 
 
-def _servo(sim):
+def _servo(sim, cfg):
     from taichi_dem.engine.controller import rate_cap
 
     p_ext = 0.32 * sim.model.pressure_scale
-    sim.set_servo(p_ext, rate_cap(p_ext, sim.model.mass, sim.cfg.controller.max_inertial_number))
+    sim.set_servo(p_ext, rate_cap(p_ext, sim.model.mass, cfg.controller.max_inertial_number))
 
 
 def relaxed_scene(n: int = 9000, relax: int = 20000, arch: str = "cpu", threads: int = 1):
@@ -60,7 +60,7 @@ def relaxed_scene(n: int = 9000, relax: int = 20000, arch: str = "cpu", threads:
     backend.init(arch, threads, cfg.numerics.precision)
     pos, box = dense_scene(n, cfg.physics.radius)
     sim = Simulation(cfg, pos, box, warn=lambda *a: None)
-    _servo(sim)
+    _servo(sim, cfg)
     sim.run(relax)
     return sim
 
@@ -78,15 +78,14 @@ def bench_engine(n: int = 9000, threads=(1, 2), steps: int = 2000, relax: int = 
             cfg = _bench_config(n, arch, th, kernel)
             backend.init(arch, th, cfg.numerics.precision)
             t0 = time.perf_counter()
-            sim = Simulation(cfg, state["position"], state["box"], warn=lambda *a: None)
-            sim.set_state(state["position"], state["box"], state["velocity"],
-                          state["angular_velocity"], history=state["history"], rate=state["rate"])
-            _servo(sim)
+            sim = Simulation(cfg, state.position, state.box, warn=lambda *a: None)
+            sim.set_state(state)
+            _servo(sim, cfg)
             sim.run(1)
             compile_s = time.perf_counter() - t0
             sim.run(steps)  # warm-up: list rebuilds and disc sorts compiled too
             best = math.inf
-            r0 = sim.rebuilds
+            r0 = sim.nl.rebuilds
             for _ in range(repeat):
                 t = time.perf_counter()
                 sim.run(steps)
@@ -97,9 +96,9 @@ def bench_engine(n: int = 9000, threads=(1, 2), steps: int = 2000, relax: int = 
                 "kernel": "serial" if sim.serial else "parallel", "steps": steps,
                 "steps_per_s": steps / best, "particle_steps_per_s": n * steps / best,
                 "us_per_step": best / steps * 1e6, "compile_s": compile_s,
-                "mean_contacts": 2 * len(c.pairs) / n, "pairs_listed": int(sim.npairs[None]),
-                "rebuilds_per_1000_steps": 1000 * (sim.rebuilds - r0) / (repeat * steps),
-                "packing_fraction": n * math.pi * cfg.physics.radius**2 / float(np.prod(sim.state(False)["box"])),
+                "mean_contacts": 2 * len(c.pairs) / n, "pairs_listed": int(sim.nl.npairs[None]),
+                "rebuilds_per_1000_steps": 1000 * (sim.nl.rebuilds - r0) / (repeat * steps),
+                "packing_fraction": n * math.pi * cfg.physics.radius**2 / float(np.prod(sim.state(False).box)),
                 "dt_s": sim.dt,
             })
     return results

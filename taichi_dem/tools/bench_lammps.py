@@ -35,12 +35,12 @@ _LOOP = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps w
 
 def write_inputs(folder, state: dict, md, steps: int, warmup: int) -> str:
     """Write ``scene.data``, ``dlvo.table`` and ``in.bench`` into ``folder``; returns the input
-    file name. ``state``: position (N, 2) m, velocity (N, 2) m/s, angular_velocity (N,) rad/s,
-    box (2,) m; ``md``: the :class:`~taichi_dem.engine.model.Model`."""
+    file name. ``state``: a :class:`~taichi_dem.state.State` (position, velocity,
+    angular_velocity and box are used); ``md``: the :class:`~taichi_dem.engine.model.Model`."""
     from taichi_dem.engine.forces import dlvo_force_np
 
-    x, v, w, box = (np.asarray(state[k], float).tolist() for k in ("position", "velocity",
-                                                                     "angular_velocity", "box"))
+    x, v, w, box = (getattr(state, k).tolist() for k in ("position", "velocity",
+                                                          "angular_velocity", "box"))
     n = len(x)
     R, r_hi = float(md.radius), float(2 * md.radius + md.h_cut)
     with open(os.path.join(folder, "scene.data"), "w") as f:

@@ -199,7 +199,7 @@ def micro_errors(dt_safety: float) -> dict:
     """Two-disc errors at one dt_safety: restitution, delta0, undamped energy drift per second."""
     from taichi_dem.engine import backend
     from taichi_dem.config import Config
-    from taichi_dem.engine.simulation import Simulation
+    from taichi_dem.engine.simulation import Simulation, fresh_state
 
     backend.init("cpu", 1, "f64")
     quiet = dict(warn=lambda *a: None)
@@ -216,10 +216,10 @@ def micro_errors(dt_safety: float) -> dict:
     v0, worst, errs = 1e-4, 0.0, []
     for ph in np.arange(6) / 6:
         gap = 0.01 * R + ph * 2 * v0 * md.dt
-        sim.set_state(np.array([[5 * R, 10 * R], [7 * R + gap, 10 * R]]), box,
-                      np.array([[v0, 0.0], [-v0, 0.0]]))
+        sim.set_state(fresh_state(np.array([[5 * R, 10 * R], [7 * R + gap, 10 * R]]), box,
+                                  np.array([[v0, 0.0], [-v0, 0.0]])))
         sim.run(int((gap / (2 * v0) + 2 * t_c) / md.dt))
-        v = sim.state()["velocity"]
+        v = sim.state().velocity
         errs.append((v[1, 0] - v[0, 0]) / (2 * v0) / e_an - 1)
         worst = max(worst, abs(errs[-1]))
     # adhesive equilibrium overlap (default model) after settling from touching
@@ -228,7 +228,7 @@ def micro_errors(dt_safety: float) -> dict:
     md = sim.model
     sim.run(int(30 * 2 * (md.mass / 2) / md.cn / md.dt))  # 30 damping times
     st = sim.state()
-    d = st["position"][1] - st["position"][0]
+    d = st.position[1] - st.position[0]
     d0_err = abs((2 * R - np.linalg.norm(d)) / md.delta0 - 1)
     # energy drift, undamped, direct DLVO: a pair released 0.3 R apart attracts and bounces
     cfg = Config().replace(physics={"cn": 0.0, "cs": 0.0, "tangential": False},
@@ -240,8 +240,8 @@ def micro_errors(dt_safety: float) -> dict:
         from taichi_dem.engine.forces import dlvo_energy_np
 
         s = sim.state()
-        ke = 0.5 * md.mass * float((s["velocity"] ** 2).sum())
-        r = float(np.linalg.norm(s["position"][1] - s["position"][0]))
+        ke = 0.5 * md.mass * float((s.velocity ** 2).sum())
+        r = float(np.linalg.norm(s.position[1] - s.position[0]))
         h = r - 2 * R
         pe = float(dlvo_energy_np(h, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut))
         return ke + pe + (0.5 * md.kn * h * h if h < 0 else 0.0)

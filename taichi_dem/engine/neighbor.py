@@ -1,0 +1,364 @@
+"""The neighbour list: cell grid, half Verlet list, pair buffer and skin test in a periodic box.
+
+Like jax-md's ``partition.py``, the list is an object of its own (:class:`NeighborList`), built
+for N discs and rebuilt from the positions whenever the discs may have used up the skin.
+
+* **Cell grid.** Discs are binned into ncx x ncy cells of size >= r_list by a counting sort
+  (serial count and prefix sum: deterministic). Along an axis with fewer than 3 cells the grid
+  uses a single cell (the 3 x 3 stencil would otherwise visit the same cell twice). The grid cap
+  per axis comes from N alone, so the grid, and with it the pair order and every floating-point
+  sum, depends only on the current box (bitwise resume). The caller guarantees L >= 2 r_list on
+  both axes, so minimum-image pairs are unique.
+* **Half list.** Each disc i lists the discs j > i of the 3 x 3 neighbouring cells within r_list
+  (minimum image), as a CSR grouped by i: ``pair_start``; the pairs themselves live in the
+  :class:`PairBuffer`, padded to whole blocks of ``block`` pairs with a dummy pair (0, 1). The
+  j-list (``jstart``, ``pb.jlist``) groups the same pairs by their second disc, so a disc can
+  gather its forces in a fixed order without atomics.
+* **History transfer.** Before a rebuild the current list becomes the previous one (``old_start``,
+  ``pb.old_j``, ``pb.old_xi``) and ``old_of_new`` maps each disc slot to its slot in that list
+  (the discs are renumbered when sorted by cell); a new pair takes the tangential stretch of the
+  same two discs in the previous list, if any.
+* **Skin test.** The positions and box at the build are kept (``x_ref``, ``box_ref``); a rebuild
+  is due when a disc may move more than half of what is left of the skin (``disp_thr2``).
+* **Overflow.** A build that finds more pairs than the pair buffer holds, or a disc with more
+  partners than its scratch slots, writes nothing past either bound and reports the counts; the
+  NeighborList grows that buffer and builds again (``grows`` counts pair-buffer growths,
+  ``rebuilds`` the builds since :meth:`NeighborList.reset_counters`): never a silent truncation.
+
+The kernels are methods of the objects that own the fields; fields of the caller (positions, box,
+box strain rate) and buffers that are replaced when they grow are passed in explicitly.
+"""
+
+
+import math
+
+import numpy as np
+import taichi as ti
+
+from taichi_dem.engine import backend
+
+
+def grid_shape(box, r_list: float, max_cells: tuple[int, int]) -> tuple[int, int]:
+    """Cells per axis for a box (Lx, Ly) (m): floor(L / r_list), 1 if that is < 3, capped."""
+    shape = []
+    for length, cap in zip(box, max_cells):
+        n = min(int(math.floor(length / r_list)), cap)  # cap first: 2 cells would miss pairs
+        shape.append(1 if n < 3 else n)
+    return shape[0], shape[1]
+
+
+@ti.func
+def min_image_inside(d, box):
+    """Minimum image of d = x_j - x_i (m) for two points inside [0, L] (so |d| <= L): one
+    conditional shift per axis, no division (the hot loops use it; the numpy twin is
+    ``taichi_dem.geometry.minimum_image``)."""
+    return d - ti.select(d > 0.5 * box, box, 0.0) + ti.select(d < -0.5 * box, box, 0.0)
+
+
+@ti.func
+def _wrap(c, nc):
+    """Cell index c in [-1, nc] wrapped into [0, nc)."""
+    return ti.select(c < 0, c + nc, ti.select(c >= nc, c - nc, c))
+
+
+@ti.data_oriented
+class PairBuffer:
+    """Fixed-capacity per-pair storage; the NeighborList replaces it by a larger one when a
+    build finds more pairs than it holds. Forces and stretches are written by the pair loop."""
+
+    def __init__(self, capacity: int, fp):
+        backend.keep_alive(self)
+        self.capacity = int(capacity)
+        c = self.capacity
+        self.pair_i = ti.field(ti.i32, c)  # first disc (internal index)
+        self.pair_j = ti.field(ti.i32, c)  # second disc, j > i
+        self.xi = ti.field(fp, c)  # tangential spring stretch along t, m
+        self.force = ti.Vector.field(2, fp, c)  # force on i, N
+        self.torque = ti.field(fp, c)  # R f_t: torque on both discs, N m
+        self.jlist = ti.field(ti.i32, c)  # pair ids grouped by their second disc
+        self.old_j = ti.field(ti.i32, c)  # the previous list (for history transfer)
+        self.old_xi = ti.field(fp, c)  # m
+
+
+@ti.data_oriented
+class NeighborList:
+    """Half Verlet list of ``n`` discs with list radius ``r_list`` (m) and ``skin`` (m), for a
+    step ``dt`` (s) (the skin test predicts one step ahead); ``fp`` the float type, ``serial``
+    (compile-time) runs the per-disc loops serially, ``pair_capacity`` the initial pairs per
+    disc of the pair buffer, ``block`` the pair-loop block the list is padded to. See the
+    module docstring."""
+
+    def __init__(self, n: int, r_list: float, skin: float, dt: float, fp, serial: bool,
+                 pair_capacity: int, block: int):
+        backend.keep_alive(self)
+        self.n = n
+        self.r_list = float(r_list)
+        self.skin = float(skin)
+        self.dt = float(dt)
+        self.fp = fp
+        self.serial = serial
+        self.block = int(block)
+        cap = max(8, math.isqrt(4 * n))  # from N alone (see module docstring)
+        self.max_cells = (cap, cap)
+        ncell = cap * cap
+        self.cell_of = ti.field(ti.i32, n)
+        self.cell_start = ti.field(ti.i32, ncell + 1)
+        self.cell_cursor = ti.field(ti.i32, ncell + 1)
+        self.cell_items = ti.field(ti.i32, n)
+        self.slots = 12  # scratch slots per disc for the list build (grows on overflow)
+        self.slot_j = ti.field(ti.i32, n * self.slots)
+        self.pair_start = ti.field(ti.i32, n + 1)
+        self.jstart = ti.field(ti.i32, n + 1)
+        self.jcursor = ti.field(ti.i32, n)
+        self.old_start = ti.field(ti.i32, n + 1)
+        self.old_of_new = ti.field(ti.i32, n)
+        self.x_ref = ti.Vector.field(2, fp, n)  # position at the last build, m
+        self.box_ref = ti.Vector.field(2, fp, ())  # box at the last build, m
+        self.disp_thr2 = ti.field(ti.f64, ())  # squared displacement allowed before rebuild, m^2
+        self.npairs = ti.field(ti.i32, ())
+        self.pb = PairBuffer(max(64, pair_capacity * n), fp)
+        self.rebuilds = 0
+        self.grows = 0
+
+    @property
+    def _np_fp(self):
+        return np.float64 if self.fp == ti.f64 else np.float32
+
+    def reset_counters(self):
+        """Count rebuilds from zero (a fresh state: the disc-sort schedule restarts)."""
+        self.rebuilds = 0
+
+    # ------------------------------------------------------------------ building
+    def keep_previous(self):
+        """The current list becomes the previous one (history transfer source), disc slots
+        unchanged until :meth:`renumbered` says otherwise."""
+        self._copy_to_old(self.pb)
+        self._identity_map()
+
+    def cell_order(self, position, box, box_np) -> ti.Field:
+        """Bin the discs; returns the field of disc slots sorted by cell (a permutation)."""
+        ncx, ncy = grid_shape(box_np, self.r_list, self.max_cells)
+        self.bin(position, box, self.n, ncx, ncy)
+        return self.cell_items
+
+    @ti.kernel
+    def renumbered(self, order: ti.template()):
+        """The discs were permuted: new slot k is old slot order[k]."""
+        ti.loop_config(serialize=self.serial)
+        for k in range(self.n):
+            self.old_of_new[k] = order[k]
+
+    def load_history(self, i: np.ndarray, j: np.ndarray, xi: np.ndarray):
+        """Write a tangential history as the previous list: pairs i < j (disc slots, sorted by
+        (i, j)) with stretch xi (m) along their tangent; disc slots unchanged."""
+        if len(i) == 0:
+            self.old_start.from_numpy(np.zeros(self.n + 1, np.int32))
+            self.old_of_new.from_numpy(np.arange(self.n, dtype=np.int32))
+            return
+        if len(i) > self.pb.capacity:
+            self.pb = PairBuffer(int(1.5 * len(i)), self.fp)
+        start = np.zeros(self.n + 1, np.int64)
+        np.add.at(start, i + 1, 1)
+        self.old_start.from_numpy(np.cumsum(start).astype(np.int32))
+        oj = np.zeros(self.pb.capacity, np.int32)
+        ox = np.zeros(self.pb.capacity, self._np_fp)
+        oj[: len(j)] = j
+        ox[: len(xi)] = xi
+        self.pb.old_j.from_numpy(oj)
+        self.pb.old_xi.from_numpy(ox)
+        self.old_of_new.from_numpy(np.arange(self.n, dtype=np.int32))
+
+    def build(self, position, box, rate, box_np):
+        """Build the list for ``position`` (field (n,) of 2-vectors, m) in ``box`` (0-d field,
+        m; ``box_np`` its numpy value) with box strain rate ``rate`` (0-d field, 1/s): binning,
+        half list (growing the buffers until it fits), history transfer, j-list, reference."""
+        ncx, ncy = grid_shape(box_np, self.r_list, self.max_cells)
+        self.bin(position, box, self.n, ncx, ncy)
+        while True:
+            total, most = self.half_list(position, box, self.n, ncx, ncy, self.slot_j, self.slots,
+                                         self.pb, self.pb.capacity - self.block)
+            if most > self.slots:  # scratch slots per disc full: grow them (never truncate)
+                self.slots = int(most * 1.5) + 1
+                self.slot_j = ti.field(ti.i32, self.n * self.slots)
+                continue
+            if total <= self.pb.capacity - self.block:  # room for the block padding
+                break
+            bigger = PairBuffer(int(total * 1.5) + 64, self.fp)
+            self._copy_old_between(self.pb, bigger)
+            self.pb = bigger
+            self.grows += 1
+        self.npairs[None] = total
+        self._transfer_history(self.pb)
+        self._build_jlist(self.pb)
+        self._reset_reference(position, box, rate)
+        self.rebuilds += 1
+
+    # ------------------------------------------------------------------ kernels
+    # ``bin`` and ``half_list`` work on the first n <= self.n discs (the list's own builds use
+    # all of them): the grid tests run discs of many counts through one compiled list.
+    @ti.kernel
+    def bin(self, position: ti.template(), box: ti.template(), n: ti.i32, ncx: ti.i32,
+            ncy: ti.i32):
+        """Counting sort of discs 0..n-1 into ncx x ncy cells: the disc slots of cell c are
+        cell_items[cell_start[c]:cell_start[c+1]], in increasing order (stable, deterministic)."""
+        L = box[None]
+        ti.loop_config(serialize=self.serial)
+        for i in range(n):
+            p = position[i]
+            cx = ti.min(ti.max(ti.cast(ti.floor(p[0] / L[0] * ncx), ti.i32), 0), ncx - 1)
+            cy = ti.min(ti.max(ti.cast(ti.floor(p[1] / L[1] * ncy), ti.i32), 0), ncy - 1)
+            self.cell_of[i] = cx * ncy + cy
+        ncell = ncx * ncy
+        ti.loop_config(serialize=self.serial)
+        for c in range(ncell + 1):
+            self.cell_start[c] = 0
+            self.cell_cursor[c] = 0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            self.cell_start[self.cell_of[i] + 1] += 1
+        ti.loop_config(serialize=True)
+        for c in range(ncell):
+            self.cell_start[c + 1] += self.cell_start[c]
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            c = self.cell_of[i]
+            self.cell_items[self.cell_start[c] + self.cell_cursor[c]] = i
+            self.cell_cursor[c] += 1
+
+    @ti.kernel
+    def half_list(self, position: ti.template(), box: ti.template(), n: ti.i32, ncx: ti.i32,
+                  ncy: ti.i32, slot_j: ti.template(), slots: ti.i32, pb: ti.template(),
+                  capacity: ti.i32) -> ti.types.vector(2, ti.i32):
+        """Half list of the binned discs 0..n-1: pairs of disc i are pb.pair_j[pair_start[i]:
+        pair_start[i+1]], j > i, within r_list.
+
+        One pass over the 3 x 3 stencil writes the partners of disc i into its ``slots`` scratch
+        slots ``slot_j[i*slots:(i+1)*slots]``, then a prefix sum and a compaction give the CSR
+        list. Returns (number of pairs, largest per-disc count): a count > ``slots`` or a total
+        > ``capacity`` means overflow; nothing past either bound was written.
+        """
+        L = box[None]
+        r_list = ti.cast(self.r_list, ti.f64)  # an f64 value, also in f32 runs
+        r2 = r_list * r_list
+        sx = 1 if ncx >= 3 else 0
+        sy = 1 if ncy >= 3 else 0
+        ti.loop_config(serialize=self.serial)
+        for i in range(n):
+            xi = position[i]
+            c = self.cell_of[i]
+            cx = c // ncy
+            cy = c % ncy
+            count = 0
+            for dx in range(-sx, sx + 1):
+                nx = _wrap(cx + dx, ncx)
+                for dy in range(-sy, sy + 1):
+                    nc = nx * ncy + _wrap(cy + dy, ncy)
+                    for s in range(self.cell_start[nc], self.cell_start[nc + 1]):
+                        j = self.cell_items[s]
+                        d = min_image_inside(position[j] - xi, L)
+                        # branch-free: write the candidate, keep it by advancing the count
+                        if count < slots:
+                            slot_j[i * slots + count] = j
+                        count += ti.select(j > i and d.dot(d) < r2, 1, 0)
+            self.pair_start[i + 1] = count
+        self.pair_start[0] = 0
+        most = 0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            most = ti.max(most, self.pair_start[i + 1])
+            self.pair_start[i + 1] += self.pair_start[i]
+        total = self.pair_start[n]
+        if total <= capacity and most <= slots:
+            ti.loop_config(serialize=self.serial)
+            for i in range(n):
+                base = self.pair_start[i]
+                for c in range(self.pair_start[i + 1] - base):
+                    pb.pair_i[base + c] = i
+                    pb.pair_j[base + c] = slot_j[i * slots + c]
+        return ti.Vector([total, most])
+
+    @ti.kernel
+    def _copy_to_old(self, pb: ti.template()):
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n + 1):
+            self.old_start[i] = self.pair_start[i]
+        ti.loop_config(serialize=self.serial)
+        for k in range(self.npairs[None]):
+            pb.old_j[k] = pb.pair_j[k]
+            pb.old_xi[k] = pb.xi[k]
+
+    @ti.kernel
+    def _copy_old_between(self, a: ti.template(), b: ti.template()):
+        ti.loop_config(serialize=self.serial)
+        for k in range(self.old_start[self.n]):
+            b.old_j[k] = a.old_j[k]
+            b.old_xi[k] = a.old_xi[k]
+
+    @ti.kernel
+    def _identity_map(self):
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n):
+            self.old_of_new[i] = i
+
+    @ti.kernel
+    def _transfer_history(self, pb: ti.template()):
+        """New pair (a, b) takes the stretch of the same discs in the previous list, if any."""
+        ti.loop_config(serialize=self.serial)
+        for k in range(self.npairs[None]):
+            oa = self.old_of_new[pb.pair_i[k]]
+            ob = self.old_of_new[pb.pair_j[k]]
+            lo = ti.min(oa, ob)
+            hi = ti.max(oa, ob)
+            sign = 1.0 if oa < ob else -1.0  # the stretch is along t, which flips with the pair
+            xi = 0.0
+            for s in range(self.old_start[lo], self.old_start[lo + 1]):
+                if pb.old_j[s] == hi:
+                    xi = sign * pb.old_xi[s]
+            pb.xi[k] = xi
+        # pad the list to whole blocks with a dummy pair (0, 1): computed, never read
+        npairs = self.npairs[None]
+        ti.loop_config(serialize=self.serial)
+        for k in range(npairs, (npairs + self.block - 1) // self.block * self.block):
+            pb.pair_i[k] = 0
+            pb.pair_j[k] = 1
+            pb.xi[k] = 0.0
+
+    @ti.kernel
+    def _build_jlist(self, pb: ti.template()):
+        """CSR of the pairs in which each disc is the second member (serial, deterministic)."""
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n + 1):
+            self.jstart[i] = 0
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n):
+            self.jcursor[i] = 0
+        ti.loop_config(serialize=True)
+        for k in range(self.npairs[None]):
+            self.jstart[pb.pair_j[k] + 1] += 1
+        ti.loop_config(serialize=True)
+        for i in range(self.n):
+            self.jstart[i + 1] += self.jstart[i]
+        ti.loop_config(serialize=True)
+        for k in range(self.npairs[None]):
+            j = pb.pair_j[k]
+            pb.jlist[self.jstart[j] + self.jcursor[j]] = k
+            self.jcursor[j] += 1
+
+    @ti.kernel
+    def _reset_reference(self, position: ti.template(), box: ti.template(), rate: ti.template()):
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n):
+            self.x_ref[i] = position[i]
+        self.box_ref[None] = box[None]
+        self.update_threshold(box[None], rate[None])
+
+    @ti.func
+    def update_threshold(self, L, rate):
+        """Displacement allowed before the skin is used up: 2 d + r_list * strain < skin, with
+        the box strain since the build plus two steps at the current rate. L: box (m); rate:
+        box strain rate (1/s). Negative (a rebuild is due) when nothing is left."""
+        L0 = self.box_ref[None]
+        strain = ti.max(ti.abs(ti.log(L[0] / L0[0])), ti.abs(ti.log(L[1] / L0[1])))
+        strain += 2.0 * self.dt * ti.max(ti.abs(rate[0]), ti.abs(rate[1]))
+        thr = 0.5 * (self.skin - self.r_list * strain)
+        self.disp_thr2[None] = thr * thr if thr > 0 else -1.0
