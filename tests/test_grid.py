@@ -10,6 +10,7 @@ from taichi_dem import config
 from taichi_dem.engine import neighbor
 from taichi_dem.engine import model
 from taichi_dem.engine.simulation import Simulation, fresh_state
+from taichi_dem.state import State
 
 CFG = config.Config().replace(physics={"dlvo": False}, numerics={"chunk": 100})
 MODEL = model.build_model(CFG)
@@ -234,3 +235,31 @@ def test_scratch_slots_grow_instead_of_truncating(sim):
     assert per_disc.max() > 1 and sim.nl.slots > per_disc.max()
     assert sim_pairs(sim) == want
 
+
+def test_pair_buffer_grows_instead_of_truncating():
+    """A rebuild that finds more pairs than the pair buffer holds replaces it by a larger one
+    (counted in ``grows``), lists every pair and still carries the tangential history across."""
+    rng = np.random.default_rng(8)
+    big = np.array([8.0 * RL, 8.0 * RL])
+    sim = Simulation(CFG.replace(numerics={"pair_capacity": 1}), rng.random((NS, 2)) * big, big,
+                     warn=lambda *a: None)  # ~14 pairs: the 64-pair minimum buffer holds them
+    capacity, grows = sim.nl.pb.capacity, sim.nl.grows
+    box = np.array([3.0 * RL, 3.0 * RL])
+    x = rng.random((NS, 2)) * box  # ~100 pairs
+    want, info = brute_pairs(x, box, RL)
+    assert len(want) > capacity
+    touching, _ = brute_pairs(x, box, 1.95 * R)  # overlaps > 0.05 R: the stretches below stick
+    hp = np.array(sorted(touching))[::2]  # fewer than the buffer holds: it grows in the build
+    assert 5 < len(hp) < capacity
+    d = x[hp[:, 1]] - x[hp[:, 0]]
+    d -= box * np.round(d / box)
+    t = np.stack([-d[:, 1], d[:, 0]], 1) / np.linalg.norm(d, axis=1)[:, None]
+    hd = 1e-6 * R * (1 + np.arange(len(hp)))[:, None] * t  # a different stretch for each contact
+    sim.set_state(State(position=x, velocity=np.zeros((NS, 2)), angular_velocity=np.zeros(NS),
+                        box=box, rate=np.zeros(2), history_pairs=hp, history_displacement=hd))
+    assert sim.nl.grows > grows and sim.nl.pb.capacity > len(want)
+    fuzzy = borderline(info, RL)
+    assert sim_pairs(sim) - fuzzy == want - fuzzy
+    got_pairs, got_disp = sim.history()
+    np.testing.assert_array_equal(got_pairs, hp)
+    np.testing.assert_allclose(got_disp, hd, rtol=1e-12, atol=0)
