@@ -22,8 +22,9 @@ for N discs and rebuilt from the positions whenever the discs may have used up t
   is due when a disc may move more than half of what is left of the skin (``disp_thr2``).
 * **Overflow.** A build that finds more pairs than the pair buffer holds, or a disc with more
   partners than its scratch slots, writes nothing past either bound and reports the counts; the
-  NeighborList grows that buffer and builds again (``grows`` counts pair-buffer growths,
-  ``rebuilds`` the builds since :meth:`NeighborList.reset_counters`): never a silent truncation.
+  NeighborList grows that buffer and builds again: never a silent truncation. ``grows`` counts
+  the pair buffers replaced by larger ones, ``rebuilds`` the builds since
+  :meth:`NeighborList.reset_rebuilds`.
 
 The kernels are methods of the objects that own the fields; fields of the caller (positions, box,
 box strain rate) and buffers that are replaced when they grow are passed in explicitly.
@@ -124,7 +125,7 @@ class NeighborList:
     def _np_fp(self):
         return np.float64 if self.fp == ti.f64 else np.float32
 
-    def reset_counters(self):
+    def reset_rebuilds(self):
         """Count rebuilds from zero (a fresh state: the disc-sort schedule restarts)."""
         self.rebuilds = 0
 
@@ -157,6 +158,7 @@ class NeighborList:
             return
         if len(i) > self.pb.capacity:
             self.pb = PairBuffer(int(1.5 * len(i)), self.fp)
+            self.grows += 1
         start = np.zeros(self.n + 1, np.int64)
         np.add.at(start, i + 1, 1)
         self.old_start.from_numpy(np.cumsum(start).astype(np.int32))

@@ -198,7 +198,7 @@ class Simulation:
         # history given in original ids -> "previous list" so the normal transfer applies
         self.nl.npairs[None] = 0
         self._load_history(state.history_pairs, state.history_displacement, position, box)
-        self.nl.reset_counters()  # the disc-sort schedule counts rebuilds since set_state
+        self.nl.reset_rebuilds()  # the disc-sort schedule counts rebuilds since set_state
         self._pending_rebuild = False
         self._rebuild(sort=False, keep_old=True)
         self._compute_forces(self.nl.pb, 0)
