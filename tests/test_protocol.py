@@ -16,7 +16,6 @@ is off, the stored contacts carry all the force and sigma = (1/A) [sum_c fn n (x
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -28,7 +27,8 @@ import pytest
 
 from taichi_dem import cli
 from taichi_dem import config as config_mod
-from taichi_dem.engine.controller import pressure_program, rate_cap
+from taichi_dem.engine.controller import rate_cap
+from taichi_dem.protocol.program import pressure_program
 from taichi_dem.engine.model import build_model
 from taichi_dem.protocol.oedometer import Oedometer
 from taichi_dem.storage.reader import RunReader
@@ -141,9 +141,7 @@ def _fresh_sim(cfg, snap):
 
     st = snap.state
     sim = Simulation(cfg, st.position, st.box, st.velocity, st.angular_velocity)
-    sim.set_state(st.position, st.box, st.velocity, st.angular_velocity,
-                  history=(st.history_pairs, st.history_displacement), step=st.step,
-                  time=st.time, rate=st.rate)
+    sim.set_state(st)
     _KEEP.append(sim)
     return sim
 
@@ -180,7 +178,7 @@ def test_controller_reaches_and_holds_p_ext(name, scenes, reference):
         worst = max(worst, abs(sim.pressure() - pe) / pe)
     print(f"{name}: worst |p - p_ext| / p_ext over {4 * cfg.loading.window} further steps = {worst:.2e}")
     assert worst <= tol
-    assert int(sim.calm[None]) >= cfg.loading.window  # still calm
+    assert sim.calm >= cfg.loading.window  # still calm
 
 
 # ---------------------------------------------------------------------------------- detector
@@ -203,7 +201,7 @@ def test_detector_rejects_a_moving_state(scenes, reference):
         assert sim.run(cfg.controller.interval, stop_when_calm=True) == cfg.controller.interval
         if sim.kinetic_energy() > ld.kinetic_tol * model.energy_scale * sim.n:
             moving += 1
-            assert int(sim.calm[None]) == 0
+            assert sim.calm == 0
     assert moving >= 10
     # and run(stop_when_calm=True) does not stop within a window
     assert sim.run(ld.window, stop_when_calm=True) == ld.window
@@ -213,7 +211,7 @@ def test_detector_rejects_a_moving_state(scenes, reference):
     sim = _fresh_sim(cfg, snap)
     sim.set_servo(10 * pe, rate_cap(10 * pe, model.mass, cfg.controller.max_inertial_number))
     assert sim.run(2 * ld.window, stop_when_calm=True) == 2 * ld.window
-    assert int(sim.calm[None]) == 0
+    assert sim.calm == 0
 
 
 def test_too_small_max_steps_is_recorded_not_equilibrated(scenes, tmp_path):

@@ -1,15 +1,17 @@
-"""Stress controller: an isotropic servo on the box lengths (the oedometer loading).
+"""Stress controller: an isotropic servo on the box lengths (the oedometer loading), and the
+equilibrium criteria the Simulation tests while it runs.
 
 Each axis a strains at rate  dL_a/dt / L_a = -clip(gain * (p_ext - sigma_aa) / p_ext, -1, 1) * rate_max,
 so the box shrinks while the internal stress (contact + DLVO pairs, i.e. including the attractive
 "agglomeration stress", plus the kinetic part) is below the external pressure and grows above it.
 The cap keeps the loading quasi-static: the inertial number I = rate * sqrt(m / p_ext) stays below
-``controller.max_inertial_number`` (physics notes §4), i.e. rate_max = I_max sqrt(p_ext / m).
+``controller.max_inertial_number`` (docs/physics.md §4), i.e. rate_max = I_max sqrt(p_ext / m).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
@@ -36,12 +38,20 @@ def rate_cap(p_ext: float, mass: float, max_inertial_number: float) -> float:
     return max_inertial_number * math.sqrt(p_ext / mass)
 
 
-def pressure_program(cfg, pull_off: float) -> list[float]:
-    """External pressures (N/m) of the load steps: [loading] pressure, or P_star * F0 / (2R)."""
-    ld = cfg.loading
-    if ld.pressure:
-        return list(ld.pressure)
-    if pull_off <= 0:
-        raise ValueError("[loading] P_star needs the DLVO pull-off force F0 > 0 (physics.dlvo = "
-                         "true); for a cohesionless scene give [loading] pressure in N/m")
-    return [p * pull_off / (2 * cfg.physics.radius) for p in ld.P_star]
+@dataclass(frozen=True)
+class EquilibriumCriteria:
+    """When a load step counts as equilibrated (config ``[loading]``): every
+    ``controller.interval`` steps, |p - p_ext| <= pressure_tol p_ext, the kinetic energy per disc
+    <= kinetic_tol Model.energy_scale and max |box strain rate| <= rate_tol rate_max must all
+    hold, for ``window`` consecutive steps."""
+
+    pressure_tol: float  # -, relative pressure error
+    kinetic_tol: float  # -, kinetic energy per disc in units of Model.energy_scale
+    rate_tol: float  # -, box strain rate in units of the rate cap
+    window: int  # steps
+
+    @classmethod
+    def from_config(cls, loading) -> EquilibriumCriteria:
+        """The criteria of a config's ``[loading]`` section."""
+        return cls(pressure_tol=loading.pressure_tol, kinetic_tol=loading.kinetic_tol,
+                   rate_tol=loading.rate_tol, window=loading.window)

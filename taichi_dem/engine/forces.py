@@ -17,7 +17,7 @@ import taichi as ti
 
 # ---- DLVO, eq. 1 with the minimum separation a_c and a smooth cut-off ---------------------------
 # F(g) = -dU/dg = -A R / (12 g^2) + 2 pi R sigma^2 / (kappa eps) exp(-kappa g),  g = max(h, 0) + a_c.
-# For h < 0 (overlap) the force keeps its contact value F(a_c) (physics notes §2, decision).
+# For h < 0 (overlap) the force keeps its contact value F(a_c) (docs/physics.md §2: the "shift" reading of the minimum separation).
 # It is multiplied by a C1 switch S(h): 1 for h <= h_on, 1 - 3t^2 + 2t^3 with
 # t = (h - h_on) / (h_cut - h_on) up to h_cut, and 0 beyond, so there is no force jump.
 

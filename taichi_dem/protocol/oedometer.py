@@ -1,6 +1,6 @@
 """The oedometer protocol: a loose cohesive sample compressed isotropically in load steps.
 
-``run_oedometer`` goes through the program of external pressures (controller.pressure_program),
+``run_oedometer`` goes through the program of external pressures (program.pressure_program),
 holding each until the equilibrium criteria of ``[loading]`` have held for ``window`` steps or
 its step budget ``max_steps`` is spent (then it is recorded with ``equilibrated = 0`` and said
 so), and writes ``OUT/run.h5`` live: periodic snapshots every ``output.snapshot_every`` steps,
@@ -23,10 +23,15 @@ from pathlib import Path
 import numpy as np
 
 from taichi_dem import config as config_mod
-from taichi_dem.engine.controller import pressure_program, rate_cap
+from taichi_dem.analysis.cells import prune
+from taichi_dem.engine.controller import rate_cap
 from taichi_dem.engine.model import build_model
+from taichi_dem.pictures.render import FrameWriter
+from taichi_dem.protocol.estimate import estimate_run
+from taichi_dem.protocol.initial import random_loose, thermal_velocities
+from taichi_dem.protocol.program import pressure_program
 from taichi_dem.protocol.table import CONTROLLER_NAMES, LOAD_STEP_COLUMNS
-from taichi_dem.state import Contacts, ControllerState, State
+from taichi_dem.state import ControllerState, State
 from taichi_dem.storage.reader import RunReader
 from taichi_dem.storage.snapshot import Snapshot
 from taichi_dem.storage.writer import RunWriter, check_output_path
@@ -34,30 +39,8 @@ from taichi_dem.storage.writer import RunWriter, check_output_path
 RUN_FILE = "run.h5"
 
 
-def _sim_state(sim, history: bool = True) -> State:
-    # TODO(merge): the engine returns State itself after the engine refactor
-    st = sim.state(history=history)
-    hp, hd = st["history"] if history else (None, None)
-    return State(st["position"], st["velocity"], st["angular_velocity"], st["box"], st["rate"],
-                 st["step"], st["time"], hp, hd)
-
-
-def _sim_contacts(sim) -> Contacts:
-    c = sim.contacts()
-    return Contacts(c.pairs, c.normal_force, c.tangential_force, c.branch)
-
-
-def _sim_load(sim, state: State, calm: int) -> None:
-    sim.set_state(state.position, state.box, state.velocity, state.angular_velocity,
-                  history=(state.history_pairs, state.history_displacement), step=state.step,
-                  time=state.time, rate=state.rate)
-    sim.calm[None] = calm
-
-
 def _z_stats(pairs: np.ndarray, n: int) -> tuple[float, float, float]:
     """(z over all discs, z of the pruned graph, rattler fraction)."""
-    from taichi_dem.analysis.cells import prune
-
     z_all = 2.0 * len(pairs) / n
     if len(pairs) == 0:
         return z_all, 0.0, 1.0
@@ -127,22 +110,18 @@ class Oedometer:
 
     # ------------------------------------------------------------------ set-up
     def _initial_state(self):
-        from taichi_dem.protocol.initial import random_loose, thermal_velocities
-
         s = self.cfg.system
         pos, box = random_loose(s.n, self.cfg.physics.radius, s.packing_fraction, s.aspect, s.seed)
         return dict(position=pos, box=box, velocity=thermal_velocities(s.n, s.initial_speed, s.seed))
 
     def _start(self):
         from taichi_dem.engine import backend
-        from taichi_dem.pictures.render import FrameWriter
         from taichi_dem.engine.simulation import Simulation
 
         backend.init_from_config(self.cfg)
         self.out.mkdir(parents=True, exist_ok=True)
         self.progress = Progress(self.out / "log.txt", self.quiet)
         if self.resume_from is None:
-            from taichi_dem.engine.model import estimate_run
             # whole-program speed of the serial kernel measured here: 23 M particle-steps/s
             # (N = 9000 paper cases) to 28 M (N = 900 study defaults)
             self.progress.event(estimate_run(self.cfg, particle_steps_per_s=2.5e7)["message"])
@@ -156,7 +135,7 @@ class Oedometer:
             self.ctl = ControllerState()
         else:
             saved = ControllerState(**snap.controller)
-            _sim_load(self.sim, snap.state, saved.calm)
+            self._reload(snap.state, saved.calm)
             # a load-step snapshot closes its load step: start the next one
             self.ctl = ControllerState(load_step=snap.load_step + 1) if snap.kind == "load_step" \
                 else saved
@@ -169,15 +148,19 @@ class Oedometer:
             self.frames = FrameWriter(self.out, every=out.frame_every, size=out.frame_size,
                                       radius=self.cfg.physics.radius)
 
+    def _reload(self, state: State, calm: int):
+        self.sim.set_state(state)
+        self.sim.calm = calm
+
     # ------------------------------------------------------------------ snapshots
     def _snapshot(self, kind: str) -> tuple[int, Snapshot]:
         """Write a snapshot of the running state; the run continues from exactly what was
         written (canonical restart point, see the module docstring)."""
-        self.ctl.calm = int(self.sim.calm[None])
-        snap = Snapshot(state=_sim_state(self.sim), contacts=_sim_contacts(self.sim), kind=kind,
+        self.ctl.calm = self.sim.calm
+        snap = Snapshot(state=self.sim.state(), contacts=self.sim.contacts(), kind=kind,
                         load_step=self.ctl.load_step, controller=self.ctl.as_dict())
         index = self.writer.write_snapshot(snap)
-        _sim_load(self.sim, snap.state, self.ctl.calm)
+        self._reload(snap.state, self.ctl.calm)
         return index, snap
 
     def _frame(self, snap: Snapshot, name: str | None = None):
@@ -213,8 +196,8 @@ class Oedometer:
 
     def _status(self, k: int, p_ext: float, rate_steps: float) -> str:
         sim = self.sim
-        p = float(np.trace(sim.stress_tensor())) / 2  # one measurement for p and KE
-        ke = float(sim.kinetic[None]) / (sim.n * self.model.energy_scale)
+        p = float(np.trace(sim.stress_tensor())) / 2
+        ke = sim.kinetic_energy() / (sim.n * self.model.energy_scale)
         done = [r["steps"] for r in self.rows]
         left = len(self.program) - k
         eta = (np.mean(done) * left - self.ctl.steps_in_load) / rate_steps if done and rate_steps > 0 else float("nan")
@@ -239,11 +222,11 @@ class Oedometer:
                 calm = self.ctl.calm
                 sim.set_servo(p_ext, rate_cap(p_ext, self.model.mass,
                                               self.cfg.controller.max_inertial_number))
-                sim.calm[None] = calm
+                sim.calm = calm
                 self.progress.event(f"load step {k + 1}/{len(self.program)}: p_ext = {p_ext:.4g} N/m")
                 equilibrated = False
                 while self.ctl.steps_in_load < ld.max_steps:
-                    step = int(sim.step[None])
+                    step = sim.step
                     targets = [ld.max_steps - self.ctl.steps_in_load]
                     for every in (out.snapshot_every, out.frame_every if self.frames else 0):
                         if every > 0:
@@ -254,8 +237,8 @@ class Oedometer:
                     dt = time.perf_counter() - t0
                     self.ctl.steps_in_load += done
                     self.ctl.wall_s += dt
-                    step = int(sim.step[None])
-                    if int(sim.calm[None]) >= ld.window:
+                    step = sim.step
+                    if sim.calm >= ld.window:
                         equilibrated = True
                         break
                     snap = None
@@ -274,7 +257,9 @@ class Oedometer:
                     f"steps = {row['steps']}, wall = {row['wall_s']:.1f} s")
         except SimulationError as exc:
             last = exc.state
-            np.savez(self.out / "last_good_state.npz", **{k: v for k, v in last.items()})
+            np.savez(self.out / "last_good_state.npz", position=last.position,
+                     velocity=last.velocity, angular_velocity=last.angular_velocity, box=last.box,
+                     step=last.step, time=last.time)
             self.progress.event(f"ERROR: {exc} Saved it to {self.out / 'last_good_state.npz'}; "
                                 "the run file keeps every snapshot written so far (--resume "
                                 "restarts from the last one).")
@@ -286,5 +271,5 @@ class Oedometer:
 
     def _snapshot_like(self) -> Snapshot:
         """The running state as a Snapshot record for a frame, without writing it."""
-        return Snapshot(state=_sim_state(self.sim, history=False), contacts=_sim_contacts(self.sim),
+        return Snapshot(state=self.sim.state(history=False), contacts=self.sim.contacts(),
                         load_step=self.ctl.load_step)

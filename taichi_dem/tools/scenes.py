@@ -41,12 +41,12 @@ def bench_config(n: int, arch: str, threads: int, kernel: str) -> Config:
                                                       "kernel": kernel})
 
 
-def start_servo(sim) -> None:
-    """Stress servo of ``sim`` at P* = 0.32 with the rate cap of the configured inertial number."""
+def start_servo(sim, cfg: Config) -> None:
+    """Stress servo of ``sim`` at P* = 0.32 with the rate cap of ``cfg``'s inertial number."""
     from taichi_dem.engine.controller import rate_cap
 
     p_ext = 0.32 * sim.model.pressure_scale
-    sim.set_servo(p_ext, rate_cap(p_ext, sim.model.mass, sim.cfg.controller.max_inertial_number))
+    sim.set_servo(p_ext, rate_cap(p_ext, sim.model.mass, cfg.controller.max_inertial_number))
 
 
 def relaxed_scene(n: int = 9000, relax: int = 20000, arch: str = "cpu", threads: int = 1):
@@ -59,6 +59,6 @@ def relaxed_scene(n: int = 9000, relax: int = 20000, arch: str = "cpu", threads:
     backend.init(arch, threads, cfg.numerics.precision)
     pos, box = dense_scene(n, cfg.physics.radius)
     sim = Simulation(cfg, pos, box, warn=lambda *a: None)
-    start_servo(sim)
+    start_servo(sim, cfg)
     sim.run(relax)
     return sim
