@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from taichi_dem.analysis.cells import prune
+from taichi_dem.analysis.cells import as_pairs, prune
 
 __all__ = ["ForceBalance", "unbalanced_force"]
 
@@ -39,25 +39,10 @@ def _check(disc_force, pairs, magnitude):
     f = np.asarray(disc_force, dtype=np.float64)
     if f.ndim != 2 or f.shape[1] != 2 or not np.all(np.isfinite(f)):
         raise ValueError(f"disc_force: shape {f.shape}; expected (N, 2) finite forces in N")
-    n = f.shape[0]
-    p = np.asarray(pairs)
-    p = p.reshape(0, 2) if p.size == 0 else p
-    if p.ndim != 2 or p.shape[1] != 2 or (p.size and p.dtype.kind not in "iu"):
-        raise ValueError(f"pairs: shape {p.shape}, dtype {p.dtype}; expected (M, 2) integer disc ids")
-    p = p.astype(np.int64)
-    bad = (p < 0) | (p >= n)
-    if bad.any():
-        k = int(np.flatnonzero(bad.any(axis=1))[0])
-        raise ValueError(f"pairs: row {k} is {p[k].tolist()}; disc ids must lie in [0, {n - 1}]")
-    key = np.sort(p, axis=1)
-    if np.any(key[:, 0] == key[:, 1]):
-        k = int(np.flatnonzero(key[:, 0] == key[:, 1])[0])
-        raise ValueError(f"pairs: row {k} is {p[k].tolist()}, a self pair")
-    if np.unique(key, axis=0).shape[0] != key.shape[0]:
-        raise ValueError("pairs: a contact is listed twice ((i, j) and (j, i) count as the same)")
+    key = as_pairs(pairs, f.shape[0])
     m = np.asarray(magnitude, dtype=np.float64)
-    if m.shape != (p.shape[0],) or not np.all(np.isfinite(m) & (m >= 0)):
-        raise ValueError(f"contact_force_magnitude: shape {m.shape}; expected ({p.shape[0]},) finite "
+    if m.shape != (key.shape[0],) or not np.all(np.isfinite(m) & (m >= 0)):
+        raise ValueError(f"contact_force_magnitude: shape {m.shape}; expected ({key.shape[0]},) finite "
                          "values >= 0 in N, one per pair")
     return f, key, m
 

@@ -39,7 +39,7 @@ from scipy.sparse.csgraph import connected_components
 
 from taichi_dem.geometry import minimum_image, unwrap_loop
 
-__all__ = ["CellResult", "find_cells", "validate_inputs", "polygon_shape", "cell_polygons",
+__all__ = ["CellResult", "find_cells", "validate_inputs", "as_pairs", "polygon_shape", "cell_polygons",
            "mean_order_of_z", "prune"]
 
 
@@ -152,7 +152,10 @@ def _as_position(position, box: np.ndarray) -> np.ndarray:
     return x
 
 
-def _as_pairs(pairs, n: int) -> np.ndarray:
+def as_pairs(pairs, n: int) -> np.ndarray:
+    """Validated contact pairs (M, 2) int64 sorted within each row (i < j) among n discs:
+    integer ids in [0, n), no self pair, each contact once ((i, j) and (j, i) are the same);
+    ValueError naming the first offending row otherwise."""
     p = np.asarray(pairs)
     if p.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
@@ -197,7 +200,7 @@ def validate_inputs(position, box, pairs, radius=None):
     """
     b = _as_box(box)
     x = _as_position(position, b)
-    return x, b, _as_pairs(pairs, x.shape[0]), _as_radius(radius)
+    return x, b, as_pairs(pairs, x.shape[0]), _as_radius(radius)
 
 
 # ----------------------------------------------------------------------------- graph steps
