@@ -1,37 +1,68 @@
-"""Command line interface: ``taichi-dem run | bench | summary | cells | report | study | export``.
+"""Command line interface: ``taichi-dem run | bench | summary | cells | report | study | export |
+sweep | ensemble``.
 
 Each sub-command parses its arguments here and calls one function of the module that owns the
-concept; heavy modules are imported lazily so ``taichi-dem --help`` is fast.
+concept; heavy modules are imported lazily so ``taichi-dem --help`` is fast. Exit codes:
+:mod:`taichi_dem.exitcodes`.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
+import os
 import sys
 from pathlib import Path
+
+from taichi_dem import exitcodes
+
+# errors of a write that more room would let succeed: the run stops with WRITE_FAILED
+_NO_ROOM = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
+def _count(minimum: int):
+    """argparse type: an integer >= ``minimum`` (a non-positive step count is refused)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is not allowed: must be >= {minimum}")
+        return value
+    parse.__name__ = f"integer >= {minimum}"
+    return parse
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="taichi-dem", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("run", help="run an oedometer program from a TOML config")
+    r = sub.add_parser("run", help="run an oedometer program from a TOML config",
+                       epilog="exit codes: 0 done, 2 refused before any compute (bad config or "
+                       "output, a resume with a changed config), 3 stopped on a blow-up, 4 a write "
+                       "failed (full disk): the run file keeps its complete snapshots, --resume "
+                       "continues")
     r.add_argument("config", help="scene TOML file")
     r.add_argument("--out", required=True, help="output directory (run.h5, frames/, log)")
-    r.add_argument("--resume", action="store_true", help="continue a killed run from its last snapshot")
+    r.add_argument("--resume", action="store_true",
+                   help="continue a killed run from its last snapshot; CONFIG must be the run's own "
+                   "but for [output], [backend] and a load program extended by more load steps")
     r.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.add_argument("--arch", default=None, help="override backend.arch (cpu, cuda, vulkan)")
-    r.add_argument("--threads", type=int, default=None, help="override backend.threads")
+    r.add_argument("--threads", type=_count(1), default=None, help="override backend.threads")
     r.add_argument("--no-render", action="store_true", help="skip frames and figures")
 
     b = sub.add_parser("bench", help="engine benchmark on a dense cohesive packing")
-    b.add_argument("--n", type=int, default=9000, help="number of discs")
-    b.add_argument("--threads", type=int, nargs="*", default=None, help="thread counts (default 1 2)")
-    b.add_argument("--steps", type=int, default=2000, help="timed steps per measurement")
-    b.add_argument("--relax", type=int, default=20000, help="untimed relaxation steps of the scene")
+    b.add_argument("--n", type=_count(2), default=9000, help="number of discs")
+    b.add_argument("--threads", type=_count(1), nargs="*", default=None,
+                   help="thread counts (default 1 2)")
+    b.add_argument("--steps", type=_count(1), default=2000, help="timed steps per measurement")
+    b.add_argument("--relax", type=_count(0), default=20000,
+                   help="untimed relaxation steps of the scene")
     b.add_argument("--json", action="store_true", help="one JSON object per measurement")
     b.add_argument("--arch", default="cpu")
     b.add_argument("--kernel", choices=["auto", "serial", "parallel", "both"], default="auto",
@@ -63,8 +94,40 @@ def _parser() -> argparse.ArgumentParser:
 
     st = sub.add_parser("study", help="speed-versus-error study of the numerical knobs")
     st.add_argument("--out", required=True, help="output directory for the table and plots")
-    st.add_argument("--n", type=int, default=900)
+    st.add_argument("--n", type=_count(2), default=900)
     st.add_argument("--quick", action="store_true", help="fewer settings (for tests)")
+    st.add_argument("--workers", type=_count(1), default=2, help="local worker processes")
+
+    sw = sub.add_parser("sweep", help="many runs over a grid of config keys, on Dask (local or a "
+                        "cluster)", epilog="exit codes: 0 every run done, 1 some run failed (see "
+                        "DIR/manifest.json), 2 bad sweep file or arguments (nothing written)")
+    sw.add_argument("sweep_file", help="sweep TOML: base, [grid], [set], [[where]], [cluster]")
+    sw.add_argument("--out", required=True, help="sweep directory (runs/, sweep.csv, manifest.json)")
+    where = sw.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None,
+                       help="address of a running Dask scheduler (tcp://HOST:PORT, tls://...)")
+    where.add_argument("--workers", type=_count(1), default=None,
+                       help="local worker processes (default: cores / threads-per-run), or Slurm "
+                       "jobs with a [cluster] table")
+    sw.add_argument("--threads-per-run", type=_count(1), default=1, help="backend.threads of each run")
+    sw.add_argument("--retries", type=_count(0), default=2,
+                    help="times a run whose process or worker died is tried again (resumed)")
+    sw.add_argument("--dry-run", action="store_true", help="print the runs and their estimate, run nothing")
+    sw.add_argument("--quiet", action="store_true", help="no progress output")
+    sw.add_argument("--json", action="store_true", help="one JSON object per run on stdout")
+    sw.add_argument("--tls-ca-file", default=None, help="CA certificate (PEM) of the scheduler's TLS")
+    sw.add_argument("--tls-cert", default=None, help="this client's certificate (PEM)")
+    sw.add_argument("--tls-key", default=None, help="this client's private key (PEM)")
+
+    en = sub.add_parser("ensemble", help="statistics over the seeds of a sweep: mean, std, 95 % CI; "
+                        "differences between groups")
+    en.add_argument("sweep_dir", help="a sweep directory (DIR of taichi-dem sweep --out DIR)")
+    en.add_argument("--by", nargs="+", default=None, metavar="KEY",
+                    help="group by these dotted config keys only (default: every key that differs "
+                    "between runs, but system.seed, [output] and [backend])")
+    en.add_argument("--json", action="store_true", help="one JSON object per group and load step")
+    en.add_argument("--markdown", action="store_true", help="the tables as Markdown")
+    en.add_argument("--out", default=None, help="REPORT.html with Figs. 2, 4, 5, 12 and error bars")
     return p
 
 
@@ -78,28 +141,49 @@ def _run(args) -> int:
         raise ValueError("--resume and --overwrite exclude each other")
     mode = "resume" if args.resume else "overwrite" if args.overwrite else "new"
     path = Path(args.config)
-    cfg = config_mod.load(path)  # validated even with --resume (the run file's own is used)
-    text = None
-    if mode != "resume":
-        text = path.read_text()
-        overrides = {k: v for k, v in (("arch", args.arch), ("threads", args.threads)) if v}
-        if overrides:
-            cfg = cfg.replace(backend=overrides)
+    cfg = config_mod.load(path)  # with --resume: checked against the run's own (protocol.resume)
+    overrides = {k: v for k, v in (("arch", args.arch), ("threads", args.threads)) if v}
+    if overrides:
+        cfg = cfg.replace(backend=overrides)
     job = Oedometer(cfg, args.out, mode=mode, quiet=args.quiet, render=not args.no_render,
-                    config_toml=text)
+                    config_toml=path.read_text())
     try:
         rows = job.run()
+        if job.render:
+            from taichi_dem.pictures.postprocess import post_process
+            post_process(args.out, RUN_FILE, quiet=args.quiet)
     except SimulationError as exc:
         print(f"taichi-dem run: {exc}", file=sys.stderr)
-        return 3
-    if job.render:
-        from taichi_dem.pictures.postprocess import post_process
-        post_process(args.out, RUN_FILE, quiet=args.quiet)
+        return exitcodes.SIMULATION
+    except OSError as exc:
+        if getattr(job.writer, "failed", None) is None and exc.errno not in _NO_ROOM:
+            raise
+        _stop_write_failed(args, job, exc)
     if not args.quiet:
         bad = [r["index"] for r in rows if not r["equilibrated"]]
         print(f"done: {len(rows)} load steps in {args.out}/{RUN_FILE}"
               + (f"; NOT equilibrated: load steps {bad}" if bad else ""), file=sys.stderr)
     return 0
+
+
+def _stop_write_failed(args, job, exc: OSError) -> None:
+    """One line on stderr (what failed, the last complete snapshot, that --resume continues),
+    then ``os._exit(WRITE_FAILED)``: an HDF5 file whose write failed cannot be closed, and the
+    interpreter would crash at exit (``storage.writer``)."""
+    w = job.writer
+    failed = w.failed if w is not None else None
+    what = failed.strerror if failed else f"writing {exc.filename or args.out} failed: {exc.strerror}"
+    if w is None or w.last is None:
+        kept = f"{job.run_path} keeps no snapshot yet"
+    else:
+        step, kind, load_step = w.last
+        kept = (f"{job.run_path} keeps {w.n_snapshots} complete snapshots, the last at step {step} "
+                f"({kind}, load step {load_step + 1})")
+    print(f"taichi-dem run: error: {what}; {kept}; make room, then `taichi-dem run {args.config} "
+          f"--out {args.out} --resume` continues from it", file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(exitcodes.WRITE_FAILED)
 
 
 def _summary(path: str, as_json: bool) -> int:
@@ -110,6 +194,9 @@ def _summary(path: str, as_json: bool) -> int:
     with RunReader(path) as run:
         table = run.load_steps()
         head = f"{path}: {run.n_particles} discs, {run.n_snapshots} snapshots, {run.n_load_steps} load steps"
+        for old in run.config_history:  # a resume with an extended program (protocol.resume)
+            head += (f"\nresumed with a new config after {old['load_steps']} load steps "
+                     f"({old['replaced']}; the earlier one is in the run file's config_history)")
     if as_json:
         for line in summary_json(table):
             print(line)
@@ -175,10 +262,16 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "study":
             from taichi_dem.tools.study import study_command
             return study_command(args)
+        if args.command == "sweep":
+            from taichi_dem.tools.sweep import sweep_command
+            return sweep_command(args)
+        if args.command == "ensemble":
+            from taichi_dem.tools.ensemble import ensemble_command
+            return ensemble_command(args)
     except (ValueError, FileNotFoundError, FileExistsError, PermissionError) as exc:
         print(f"taichi-dem {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    return 1
+        return exitcodes.BAD_INPUT
+    return exitcodes.FAILED
 
 
 if __name__ == "__main__":

@@ -11,12 +11,13 @@ velocities, box, tangential history) and the controller state; a resumed run con
 and reproduces the uninterrupted run bitwise on the CPU backend, because every snapshot is also
 a canonical restart point: after writing it the running simulation reloads itself from exactly
 what was written (disc order, neighbour list and history representation), like the resumed one.
+The config given on resume must be the run's own, but for what :mod:`.resume` allows (output,
+backend, a load program extended by more load steps: a finished run then continues with them).
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -30,6 +31,8 @@ from taichi_dem.pictures.render import FrameWriter
 from taichi_dem.protocol.estimate import estimate_run
 from taichi_dem.protocol.initial import random_loose, thermal_velocities
 from taichi_dem.protocol.program import pressure_program
+from taichi_dem.protocol.progress import Progress
+from taichi_dem.protocol.resume import resume_config
 from taichi_dem.protocol.table import CONTROLLER_NAMES, LOAD_STEP_COLUMNS
 from taichi_dem.state import ControllerState, State
 from taichi_dem.storage.reader import RunReader
@@ -52,34 +55,6 @@ def _z_stats(pairs: np.ndarray, n: int) -> tuple[float, float, float]:
     return z_all, z_pruned, 1.0 - n_alive / n
 
 
-class Progress:
-    """A live status line on stderr (``quiet`` = nothing) and a log file."""
-
-    def __init__(self, log_path: Path, quiet: bool):
-        self.quiet = quiet
-        self.log = open(log_path, "a", buffering=1)
-        self.last = 0.0
-
-    def line(self, text: str, force: bool = False):
-        now = time.perf_counter()
-        if self.quiet or (not force and now - self.last < 1.0):
-            return
-        self.last = now
-        end = "\n" if force or not sys.stderr.isatty() else ""
-        print(("\r" if sys.stderr.isatty() else "") + text.ljust(110), end=end, file=sys.stderr,
-              flush=True)
-
-    def event(self, text: str):
-        self.log.write(time.strftime("%Y-%m-%d %H:%M:%S ") + text + "\n")
-        self.line(text, force=True)
-
-    def log_only(self, text: str):
-        self.log.write(time.strftime("%Y-%m-%d %H:%M:%S ") + text + "\n")
-
-    def close(self):
-        self.log.close()
-
-
 class Oedometer:
     """One run: a Simulation, its run file writer, frames and progress."""
 
@@ -92,8 +67,10 @@ class Oedometer:
         self.rows: list[dict] = []
         if mode == "resume":
             with RunReader(self.run_path) as reader:
-                cfg = config_mod.from_dict(reader.config, source=str(self.run_path))
-                config_toml = reader.config_toml
+                stored = config_mod.from_dict(reader.config, source=str(self.run_path))
+                cfg = resume_config(stored, cfg, str(self.run_path))  # errors before any compute
+                if cfg == stored:
+                    config_toml = reader.config_toml
                 self.resume_from = reader.last_snapshot()
                 table = reader.load_steps()
                 self.rows = [{k: v[i] for k, v in table.items()} for i in range(len(table["index"]))]
@@ -142,7 +119,8 @@ class Oedometer:
             self.progress.event(f"resumed from snapshot at step {snap.step} ({snap.kind}, load "
                                 f"step {snap.load_step})")
         self.writer = RunWriter(self.run_path, self.cfg.to_dict(), self.config_toml, self.sim.n,
-                                CONTROLLER_NAMES, LOAD_STEP_COLUMNS, mode=self.mode)
+                                CONTROLLER_NAMES, LOAD_STEP_COLUMNS, mode=self.mode,
+                                replace_config=self.mode == "resume")
         if self.render:
             out = self.cfg.output
             self.frames = FrameWriter(self.out, every=out.frame_every, size=out.frame_size,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -9,15 +10,17 @@ import numpy as np
 
 from taichi_dem.state import Contacts, State
 from taichi_dem.storage import attrs, hdf5
-from taichi_dem.storage.schema import (KINDS, ROW_LAST, ROW_SNAPSHOT, RunFileError, check_schema,
-                                       column_names, consistent_lengths, py)
+from taichi_dem.storage.schema import (HISTORY_ATTR, KINDS, ROW_LAST, ROW_SNAPSHOT, RunFileError,
+                                       check_schema, column_names, consistent_lengths, py)
 from taichi_dem.storage.snapshot import Snapshot
 
 
 class RunReader(hdf5.Handle):
     """A run file opened for reading: metadata as attributes, frames and load steps on demand.
 
-    ``config`` (nested dict), ``config_toml`` (text the run was started with), ``version``,
+    ``config`` (nested dict), ``config_toml`` (the config text the run goes on with),
+    ``config_history`` (the configs it was resumed from before a change, oldest first: dicts
+    {config_toml, config, load_steps, snapshots, replaced}, see ``storage.writer``), ``version``,
     ``n_particles``, ``controller_names``, ``columns`` (load-step column -> units).
     """
 
@@ -32,6 +35,7 @@ class RunReader(hdf5.Handle):
             self.taichi_dem_version: str = str(py(a.get("taichi_dem_version", "")))
             self.units: str = str(py(a.get("units", "")))
             self.config: dict = attrs.read_config(self._f["config"].attrs)
+            self.config_history: list[dict] = json.loads(py(a.get(HISTORY_ATTR, "[]")))
             self.n_particles: int = int(py(a["n_particles"]))
             self.controller_names: list[str] = [str(x) for x in py(
                 self._f["snapshots/controller"].attrs.get("names", np.array([], dtype=object)))]

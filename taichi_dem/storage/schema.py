@@ -4,7 +4,8 @@ HOOMD-blue HDF5 writer style: every dataset resizable and chunked, all created u
 SWMR forbids creating objects once ``swmr_mode`` is on::
 
     /                   attrs: schema, version, taichi_dem_version, units, config_toml (the full
-                               TOML text), n_particles, created
+                               TOML text), n_particles, created; config_history (JSON, only once
+                               a resume replaced the config: the earlier ones, see writer.py)
     /config             attrs: the flattened config ("physics.radius" -> value; see attrs.py)
     /snapshots/         per frame (F,): step, time, load_step, kind (0 periodic, 1 load_step),
                         box (F,2), rate (F,2), position (F,N,2), velocity (F,N,2),
@@ -47,6 +48,7 @@ KINDS = ("periodic", "load_step")
 ROW_LAST = "index"  # load-step column written last; the number of complete rows
 ROW_SNAPSHOT = "snapshot"  # load-step column naming the frame of the row
 FRAME_LAST = "step"  # per-frame dataset written last
+HISTORY_ATTR = "config_history"  # root attribute: configs replaced on resume (JSON list)
 
 RAGGED_CONTACT = {
     "contact_pairs": ("i8", (2,), "1 (disc indices, i < j)"),

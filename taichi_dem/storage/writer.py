@@ -10,14 +10,29 @@ Resume (``mode="resume"``) reopens the file; if a killed writer left the HDF5 st
 (HDF5 then refuses a write open: "file is already open for write ... h5clear"), the consistent
 content is read through a SWMR read-only open and rewritten into a clean temporary file in the
 same directory that replaces the original. Partially written trailing frames and load-step rows
-are dropped either way.
+are dropped either way. With ``replace_config=True`` a resume that hands a config different from
+the stored one makes the same clean copy with the new config (root ``config_toml`` and the
+``config`` group) and appends the replaced one to the root attribute ``config_history`` (JSON
+list of {config_toml, config, load_steps, snapshots, replaced}: what the file held before, and
+how many load steps and snapshots had been recorded under it); the file at ``path`` is the old
+or the new one, never a mix.
+
+A failed write (a full disk: HDF5 reports ENOSPC from a dataset write or flush) raises
+:class:`RunWriteError` and leaves the writer failed. The frames written before stay complete
+(the write order above), but the HDF5 library cannot close a file whose last write failed:
+measured on h5py 3.16, ``close()`` then raises and the interpreter dies with SIGSEGV at exit
+(exit code 139), and so does letting the handle be garbage-collected. A failed writer therefore
+never closes its handle (nor lets Python free it: the dataset handles are kept for the writer's
+life); the process reports and ends with ``os._exit`` (``taichi-dem run`` exits with code 4).
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
+import re
 import tempfile
 import time
 from pathlib import Path
@@ -29,13 +44,33 @@ import numpy as np
 from taichi_dem import __version__
 from taichi_dem.storage import attrs, hdf5, locks
 from taichi_dem.storage.durable import fsync_path, temp_path
-from taichi_dem.storage.schema import (FRAME_LAST, FRAME_NAMES, KINDS, MODES, RAGGED_CONTACT,
-                                       RAGGED_HISTORY, ROW_LAST, ROW_SNAPSHOT, SCHEMA,
-                                       SCHEMA_VERSION, UNITS, RunFileError, check_schema,
-                                       column_names, consistent_lengths, frame_specs, py)
+from taichi_dem.storage.schema import (FRAME_LAST, FRAME_NAMES, HISTORY_ATTR, KINDS, MODES,
+                                       RAGGED, RAGGED_CONTACT, RAGGED_HISTORY, ROW_LAST,
+                                       ROW_SNAPSHOT, SCHEMA, SCHEMA_VERSION, UNITS, RunFileError,
+                                       check_schema, column_names, consistent_lengths,
+                                       frame_specs, py)
 from taichi_dem.storage.snapshot import Snapshot
 
 Columns = Mapping[str, tuple[str, str]]  # load-step column -> (dtype "i8" | "f8", units)
+
+
+class RunWriteError(OSError):
+    """Writing the run file failed (``errno``: ENOSPC for a full disk, when HDF5 said so).
+
+    ``snapshots``: complete snapshots in the file; ``last``: (step, kind, load_step) of the last
+    one, or None. See the module docstring for why the process should end with ``os._exit``.
+    """
+
+    def __init__(self, path: Path, cause: BaseException, snapshots: int, last):
+        msg = str(cause)
+        code = getattr(cause, "errno", None)
+        if code is None:  # h5py wraps HDF5's errors in RuntimeError; the errno is in the text
+            m = re.search(r"errno = (\d+)", msg)
+            code = int(m.group(1)) if m else None
+        why = os.strerror(code) if code else msg.splitlines()[0] if msg else type(cause).__name__
+        super().__init__(code, f"writing run file {path} failed: {why}")
+        self.snapshots = snapshots
+        self.last = last
 
 
 def check_output_path(path: str | os.PathLike, mode: str = "new") -> Path:
@@ -125,8 +160,18 @@ def _create_structure(f: h5py.File, config: dict, config_toml: str, n: int, name
     lg.attrs["row_count_from"] = ROW_LAST
 
 
-def _rewrite_clean(path: Path) -> tuple[h5py.File, int]:
-    """Replace a killed writer's file (status flags set) by a clean copy of its complete content.
+def _same_config(a: dict, b: dict) -> bool:
+    """Whether two nested config dicts hold the same values (tuples and lists alike)."""
+    def norm(d):
+        return json.dumps({k: list(v) if isinstance(v, tuple) else v
+                           for k, v in attrs.flatten(d).items()}, sort_keys=True)
+    return norm(a) == norm(b)
+
+
+def _rewrite_clean(path: Path, config: tuple[dict, str] | None = None) -> tuple[h5py.File, int]:
+    """Replace ``path`` by a clean copy of its complete content: a killed writer's file (status
+    flags set), or any file whose config is replaced (``config`` = (dict, TOML text); the old one
+    goes to the ``config_history`` attribute).
 
     The copy is built in a temporary file of the same directory, put in SWMR-write mode and
     locked, then moved over ``path``; returns the open handle and its lock fd.
@@ -142,7 +187,10 @@ def _rewrite_clean(path: Path) -> tuple[h5py.File, int]:
             dst.attrs.update(src.attrs)
             for gname in ("config", "snapshots", "load_steps"):
                 sg, dg = src[gname], dst.create_group(gname)
-                dg.attrs.update(sg.attrs)
+                if gname == "config" and config is not None:
+                    _replace_config(src, dst, dg, config, lengths)
+                else:
+                    dg.attrs.update(sg.attrs)
                 for name, sd in sg.items():
                     n = lengths[f"{gname}/{name}"]
                     dd = dg.create_dataset(name, shape=(n,) + sd.shape[1:], maxshape=sd.maxshape,
@@ -173,6 +221,20 @@ def _rewrite_clean(path: Path) -> tuple[h5py.File, int]:
         raise
 
 
+def _replace_config(src: h5py.File, dst: h5py.File, group: h5py.Group, config: tuple[dict, str],
+                    lengths: dict[str, int]) -> None:
+    """Write ``config`` into the copy ``dst`` and append the replaced one to its history."""
+    history = json.loads(py(src.attrs.get(HISTORY_ATTR, "[]")))
+    history.append({"config_toml": str(py(src.attrs.get("config_toml", ""))),
+                    "config": attrs.read_config(src["config"].attrs),
+                    "load_steps": lengths.get(f"load_steps/{ROW_LAST}", 0),
+                    "snapshots": lengths[f"snapshots/{FRAME_LAST}"],
+                    "replaced": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+    dst.attrs[HISTORY_ATTR] = json.dumps(history, default=str)
+    dst.attrs["config_toml"] = config[1]
+    attrs.write_config(group.attrs, config[0])
+
+
 class RunWriter(hdf5.Handle):
     """Live, crash-safe writer of a run file (see the module docstring).
 
@@ -180,13 +242,14 @@ class RunWriter(hdf5.Handle):
     ``load_step_columns``: name -> (dtype "i8" | "f8", units), must include ``index`` and
     ``snapshot``. ``mode``: "new" (the file must not exist), "overwrite" (replace it), "resume"
     (reopen it, check schema/version/N/controller names/columns, drop partial trailing data,
-    keep appending; ``config``/``config_toml`` are then not written: the file keeps the ones it
-    was created with).
+    keep appending; ``config``/``config_toml`` are then not written, the file keeps the ones it
+    was created with, unless ``replace_config``: then a different ``config`` replaces the stored
+    one, which goes to the history, see the module docstring).
     """
 
     def __init__(self, path: str | os.PathLike, config: dict, config_toml: str, n_particles: int,
                  controller_names: Iterable[str], load_step_columns: Columns,
-                 mode: str = "new") -> None:
+                 mode: str = "new", replace_config: bool = False) -> None:
         self.path = check_output_path(path, mode)
         self.n_particles = int(n_particles)
         self.controller_names = [str(c) for c in controller_names]
@@ -195,13 +258,23 @@ class RunWriter(hdf5.Handle):
         self.columns = _check_columns(load_step_columns)
         self._f: h5py.File | None = None
         self._lock_fd = -1
-        self._f = self._open_resume() if mode == "resume" else self._create(config, config_toml)
-        self._snaps = self._f["snapshots"]
-        self._loads = self._f["load_steps"]
+        self.failed: RunWriteError | None = None
+        new_config = (config, config_toml) if replace_config else None
+        self._f = self._open_resume(new_config) if mode == "resume" else self._create(config, config_toml)
+        # the dataset handles, opened once: none is freed (and so closed by HDF5) after a failed
+        # write (see the module docstring)
+        snaps, loads = self._f["snapshots"], self._f["load_steps"]
+        self._snaps = {name: snaps[name] for name in (*FRAME_NAMES, *RAGGED)}
+        self._loads = {c: loads[c] for c in self.columns}
         self._nf = self._snaps[FRAME_LAST].shape[0]
         self._nm = self._snaps["contact_pairs"].shape[0]
         self._nh = self._snaps["history_pairs"].shape[0]
         self._ns = self._loads[ROW_LAST].shape[0]
+        self.last: tuple[int, str, int] | None = None  # (step, kind, load_step) of the last frame
+        if self._nf:
+            k = self._nf - 1
+            self.last = (int(self._snaps["step"][k]), KINDS[int(self._snaps["kind"][k])],
+                         int(self._snaps["load_step"][k]))
 
     # -- opening ---------------------------------------------------------------------------
     def _create(self, config: dict, config_toml: str) -> h5py.File:
@@ -248,20 +321,27 @@ class RunWriter(hdf5.Handle):
             raise RunFileError(f"cannot resume {self.path}: load-step columns {stored}, "
                                f"expected {given}")
 
-    def _open_resume(self) -> h5py.File:
+    def _open_resume(self, new_config: tuple[dict, str] | None) -> h5py.File:
         with hdf5.open_read(self.path) as f:
             self._check_resume(f)
+            if new_config is not None and _same_config(attrs.read_config(f["config"].attrs),
+                                                       new_config[0]):
+                new_config = None
         self._lock_fd = locks.take_writer_lock(self.path)  # refuses while a live writer has it
         locks.remove_stale_temps(self.path)
         f = None
         try:
-            try:
-                f = hdf5.open_swmr_write(self.path)
-            except OSError as exc:
-                if not hdf5.is_flags_error(exc):
-                    raise RunFileError(f"cannot open run file {self.path} for writing: {exc}") from exc
-                # killed writer: status flags set; rewrite a clean copy (drops partial data)
-                f, fd = _rewrite_clean(self.path)
+            if new_config is None:
+                try:
+                    f = hdf5.open_swmr_write(self.path)
+                except OSError as exc:
+                    if not hdf5.is_flags_error(exc):
+                        raise RunFileError(f"cannot open run file {self.path} for writing: "
+                                           f"{exc}") from exc
+            if f is None:
+                # killed writer (status flags set) or a new config: rewrite a clean copy (drops
+                # partial data)
+                f, fd = _rewrite_clean(self.path, new_config)
                 self._release_lock()
                 self._lock_fd = fd
             self._check_resume(f)
@@ -278,11 +358,22 @@ class RunWriter(hdf5.Handle):
 
     # -- closing ---------------------------------------------------------------------------
     def close(self) -> None:
-        if self._f is not None:
-            with contextlib.suppress(Exception):
+        """Flush and close; a failed writer (or a failing final flush: RunWriteError) leaves the
+        HDF5 handle open (module docstring) and releases only its lock."""
+        if self._f is not None and self.failed is None:
+            try:
                 self._f.flush()
-        super().close()
+            except (OSError, RuntimeError) as exc:
+                self._release_lock()
+                raise self._fail(exc) from exc
+        if self.failed is None:
+            super().close()
         self._release_lock()
+
+    def _fail(self, exc: BaseException) -> RunWriteError:
+        """Mark the writer failed by ``exc`` (its handle is kept, never closed)."""
+        self.failed = RunWriteError(self.path, exc, self._nf, self.last)
+        return self.failed
 
     def _abandon(self, f: h5py.File | None) -> None:
         """Close a half-opened file and release the lock after a failed open."""
@@ -305,6 +396,8 @@ class RunWriter(hdf5.Handle):
 
     # -- writing ---------------------------------------------------------------------------
     def _check_open(self) -> None:
+        if self.failed is not None:
+            raise ValueError(f"run file {self.path}: an earlier write failed ({self.failed})")
         if self._f is None:
             raise ValueError(f"run file {self.path} is closed")
 
@@ -328,6 +421,12 @@ class RunWriter(hdf5.Handle):
         if keys != set(self.controller_names):
             raise ValueError(f"Snapshot.controller keys {sorted(keys)}, expected "
                              f"{sorted(self.controller_names)} (fixed when the run file was created)")
+        try:
+            return self._write_frame(snap)
+        except (OSError, RuntimeError) as exc:  # h5py: RuntimeError("... errno = 28 ...")
+            raise self._fail(exc) from exc
+
+    def _write_frame(self, snap: Snapshot) -> int:
         s, k, st, c = self._snaps, self._nf, snap.state, snap.contacts
         m, h = len(c), st.history_pairs.shape[0]
         # 1. ragged data
@@ -353,6 +452,7 @@ class RunWriter(hdf5.Handle):
         self._nm += m
         self._nh += h
         self._nf += 1
+        self.last = (int(st.step), snap.kind, int(snap.load_step))
         return k
 
     def write_load_step(self, row: dict) -> int:
@@ -380,8 +480,11 @@ class RunWriter(hdf5.Handle):
                 raise ValueError(f"load-step column {c!r}: expected a scalar "
                                  f"{'integer' if dtype == 'i8' else 'number'}, got {v!r}") from None
         k = self._ns
-        for c in [c for c in self.columns if c != ROW_LAST] + [ROW_LAST]:
-            self._append(self._loads[c], k, np.asarray(values[c])[None])
-        self._f.flush()
+        try:
+            for c in [c for c in self.columns if c != ROW_LAST] + [ROW_LAST]:
+                self._append(self._loads[c], k, np.asarray(values[c])[None])
+            self._f.flush()
+        except (OSError, RuntimeError) as exc:
+            raise self._fail(exc) from exc
         self._ns += 1
         return k
