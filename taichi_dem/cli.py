@@ -263,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
             from taichi_dem.tools.study import study_command
             return study_command(args)
         if args.command == "sweep":
-            from taichi_dem.tools.sweep import sweep_command
+            from taichi_dem.tools.sweep_run import sweep_command
             return sweep_command(args)
         if args.command == "ensemble":
             from taichi_dem.tools.ensemble import ensemble_command

@@ -8,6 +8,10 @@ from taichi_dem.config import Config
 from taichi_dem.engine.model import build_model
 from taichi_dem.protocol.program import pressure_program
 
+# whole-program speed of the serial kernel measured on the 2-core development machine:
+# 23 M particle-steps/s (N = 9000 paper cases) to 28 M (N = 900 study defaults)
+RUN_SPEED = 2.5e7
+
 
 def estimate_run(cfg: Config, particle_steps_per_s: float = 5e6) -> dict:
     """Rough a-priori size of the oedometer program of ``cfg``: steps, wall time and a message.

@@ -25,7 +25,8 @@ import numpy as np
 
 from taichi_dem.storage.durable import atomic_write
 
-__all__ = ["MissingDataError", "cells_path", "write_cells_file", "load_cells", "SCHEMA", "VERSION"]
+__all__ = ["MissingDataError", "cells_path", "write_cells_file", "load_cells", "analysed_steps",
+           "SCHEMA", "VERSION"]
 
 SCHEMA = "taichi-dem-cells"
 VERSION = 1
@@ -91,6 +92,15 @@ def _py(v):
     if isinstance(v, np.generic):
         return v.item()
     return v
+
+
+def analysed_steps(run_path: str | os.PathLike) -> int | None:
+    """How many load steps the companion file of ``run_path`` holds (None: no such file)."""
+    path = cells_path(run_path)
+    if not path.exists():
+        return None
+    with h5py.File(path, "r") as f:
+        return int(f.attrs["n_load_steps"])
 
 
 def load_cells(run_path: str | os.PathLike) -> list[dict]:
