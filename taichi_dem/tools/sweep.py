@@ -123,14 +123,15 @@ def format_value(value: Any) -> str:
     return str(value)
 
 
-def _labels(grid_keys: list[str]) -> dict[str, str]:
+def labels(grid_keys: list[str]) -> dict[str, str]:
     """Grid key -> its label in run names: the last part, unless two keys share it."""
     last = [k.rsplit(".", 1)[-1] for k in grid_keys]
     return {k: lab if last.count(lab) == 1 else k for k, lab in zip(grid_keys, last)}
 
 
-def run_name(grid: dict[str, Any], labels: dict[str, str]) -> str:
-    return "_".join(f"{labels[k]}={format_value(v)}" for k, v in grid.items())
+def run_name(grid: dict[str, Any], label_of: dict[str, str]) -> str:
+    """``friction=10_seed=2``: ``label_of[key]=value`` joined by ``_``, in grid order."""
+    return "_".join(f"{label_of[k]}={format_value(v)}" for k, v in grid.items())
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -227,13 +228,13 @@ def load_sweep(path: str | Path) -> Sweep:
 
 def _expand(sweep: Sweep) -> list[Run]:
     """Every combination of the grid, named, with its config validated (module docstring)."""
-    labels = _labels(list(sweep.grid))
+    label_of = labels(list(sweep.grid))
     base = flatten(sweep.base.to_dict())
     runs: dict[str, Run] = {}
     matched = [0] * len(sweep.where)
     for combo in itertools.product(*sweep.grid.values()):
         values = dict(zip(sweep.grid, combo))
-        name = run_name(values, labels)
+        name = run_name(values, label_of)
         if not NAME_OK.match(name):
             raise SweepError(f"{sweep.path}: run name {name!r} (from {values}) may hold only "
                              "letters, digits and . _ + , = -: use other values")
