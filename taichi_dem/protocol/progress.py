@@ -3,9 +3,9 @@
 On a terminal the status line is redrawn in place (``\\r``) at most once a second, like tqdm.
 When stderr is not a terminal (a batch log, Jupyter, a sweep's worker) an in-place line would
 become a new line every second; there, as tqdm does with a large ``mininterval``, the status is
-printed as a full line only when its ``fraction`` has advanced by ``NON_TTY_STEP`` (5 %) since
-the last printed one, or, for a status without a fraction, once every ``NON_TTY_INTERVAL_S``
-(60 s). Events (load steps, errors) are always printed as a line and written to the log.
+printed as a full line only when its ``fraction`` enters a new ``NON_TTY_STEP`` (5 %) bucket,
+or, for a status without a fraction, once every ``NON_TTY_INTERVAL_S`` (60 s). Events (load
+steps, errors) are always printed as a line and written to the log.
 """
 
 from __future__ import annotations
@@ -30,13 +30,13 @@ class Progress:
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.log = open(log_path, "a", buffering=1) if log_path is not None else None
         self.last = -math.inf  # time of the last status line printed (s, perf_counter)
-        self.last_fraction = -math.inf  # fraction of the last status line printed (not a tty)
+        self.last_bucket = -math.inf  # NON_TTY_STEP bucket of the last status printed (no tty)
 
     def _due(self, now: float, fraction: float | None) -> bool:
         if self.tty:
             return now - self.last >= TTY_INTERVAL_S
-        if fraction is not None:
-            return fraction - self.last_fraction >= NON_TTY_STEP
+        if fraction is not None:  # a new NON_TTY_STEP bucket (1e-9: 0.15 / 0.05 < 3 in floats)
+            return math.floor(fraction / NON_TTY_STEP + 1e-9) > self.last_bucket
         return now - self.last >= NON_TTY_INTERVAL_S
 
     def line(self, text: str, fraction: float | None = None, force: bool = False) -> None:
@@ -46,7 +46,7 @@ class Progress:
             return
         self.last = now
         if fraction is not None:
-            self.last_fraction = fraction
+            self.last_bucket = math.floor(fraction / NON_TTY_STEP + 1e-9)
         if self.tty:
             end = "\n" if force else ""
             print("\r" + text.ljust(110), end=end, file=self.stream, flush=True)

@@ -18,8 +18,9 @@ Micro errors (two-disc scenes, :class:`~taichi_dem.engine.simulation.Simulation`
 ``numerics.dt_safety``: restitution against exp(-pi zeta / sqrt(1 - zeta^2)), adhesive equilibrium
 overlap against F0 / k_n, energy drift per unit time without damping.
 
-Settings run in 2 worker processes (multiprocessing, spawn; each initialises Taichi itself,
-1 thread). Output: ``DIR/study.csv``, ``DIR/study.json`` (one row per setting), ``DIR/*.png``
+Settings run through :class:`taichi_dem.tools.executor.Executor` (the sweep's executor: a local
+Dask cluster of ``workers`` single-threaded processes, default 2), each setting in a fresh child
+process that initialises Taichi itself (1 thread). Output: ``DIR/study.csv``, ``DIR/study.json`` (one row per setting), ``DIR/*.png``
 (Pareto plots, matplotlib Agg) and a summary table on stdout. ``--quick`` is a tiny version for
 the test (N = 100, 2 load steps from a denser start, mu = 0.5, 2 settings per knob).
 """
@@ -31,7 +32,6 @@ import csv
 import io
 import json
 import math
-import multiprocessing as mp
 import os
 import tempfile
 import time
@@ -43,6 +43,7 @@ from taichi_dem.analysis.cells import find_cells
 from taichi_dem.analysis.stats import order_distribution
 from taichi_dem.config import Config
 from taichi_dem.storage.reader import RunReader
+from taichi_dem.tools.executor import Executor, call_in_process
 
 R_DEFAULT = 5.0e-9
 
@@ -252,14 +253,25 @@ def micro_errors(dt_safety: float) -> dict:
                 energy_drift_per_s=dev / abs(e0) / (40 * steps * md.dt), e_analytic=e_an)
 
 
+def _failed(kind: str, arg, error: str) -> dict:
+    """The row of a task that failed (the study goes on; the row says what failed)."""
+    return dict(name=str(arg.get("name", arg)) if isinstance(arg, dict) else str(arg), ok=0,
+                error=error[:300], dt_safety=arg if kind == "micro" else None)
+
+
 def _worker(task):
     kind, arg = task
     try:
         return kind, (run_setting(arg) if kind == "run" else micro_errors(arg))
     except Exception as exc:  # keep the study going; the row says what failed
-        return kind, dict(name=str(arg.get("name", arg)) if isinstance(arg, dict) else str(arg),
-                          ok=0, error=f"{type(exc).__name__}: {exc}"[:300],
-                          dt_safety=arg if kind == "micro" else None)
+        return kind, _failed(kind, arg, f"{type(exc).__name__}: {exc}")
+
+
+def study_task(task):
+    """The executor's task: one setting in a fresh process (one ti.init per process; Taichi
+    keys compiled template kernels by object identity, so Simulations of different settings in
+    one process could share stale kernels)."""
+    return call_in_process(_worker, task)
 
 
 # ----------------------------------------------------------------------------- errors
@@ -467,11 +479,11 @@ def run_study(out_dir, n: int = 900, quick: bool = False, workers: int = 2, log=
     tasks += [("micro", d) for d in micro_dts]
     t0 = time.perf_counter()
     runs, micro = [], []
-    ctx = mp.get_context("spawn")
-    # one fresh process per run: Taichi keys compiled template kernels by object identity, so
-    # Simulations of different settings in one process could share stale kernels
-    with ctx.Pool(workers, maxtasksperchild=1) as pool:
-        for kind, res in pool.imap_unordered(_worker, tasks):
+    items = {f"{kind}:{arg['name'] if kind == 'run' else arg}": (kind, arg) for kind, arg in tasks}
+    with Executor(workers=workers) as ex:
+        for done in ex.map(study_task, items):
+            kind, res = done.result if done.error is None else (
+                items[done.key][0], _failed(*items[done.key], done.error))
             if kind == "run":
                 runs.append(res)
                 log(f"[{time.perf_counter() - t0:7.1f} s] {res['name']}: "
@@ -515,5 +527,5 @@ def study_command(args) -> int:
     n = args.n
     if args.quick and n == 900:
         n = 100
-    res = run_study(args.out, n=n, quick=args.quick)
+    res = run_study(args.out, n=n, quick=args.quick, workers=args.workers)
     return 0 if all(r.get("ok") for r in res["runs"]) else 1

@@ -24,6 +24,7 @@ and a progress line (runs done / running / failed, ETA).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -204,26 +205,29 @@ def _duration(s: float) -> str:
     return f"{s:.0f} s" if s < 120 else f"{s / 60:.1f} min" if s < 7200 else f"{s / 3600:.1f} h"
 
 
-def dry_run(sweep: Sweep, out: Path, workers: int, as_json: bool) -> int:
-    """Print the runs, their state in ``out`` and the a-priori estimate; run nothing."""
+def dry_run(sweep: Sweep, out: Path, workers: int, as_json: bool, stdout) -> int:
+    """Print the runs, their state in ``out`` and the a-priori estimate on ``stdout``; run
+    nothing."""
     est = _estimates(sweep)
     states = {r.name: run_state(r, out / "runs" / r.name) for r in sweep.runs}
+    lines = []
     if as_json:
-        for r in sweep.runs:
-            print(json.dumps({"name": r.name, "grid": r.grid, "state": states[r.name],
-                              "estimated_steps": est[r.name]["steps"],
-                              "estimated_s": est[r.name]["seconds"]}, default=list))
-        return exitcodes.OK
-    width = max(len(r.name) for r in sweep.runs)
-    print(f"sweep {sweep.path}: {len(sweep.runs)} runs from {sweep.base_path.name} into {out}")
-    print(f"{'run':<{width}}  {'state':<8} {'est. steps':>10}  est. time")
-    for r in sweep.runs:
-        print(f"{r.name:<{width}}  {states[r.name]:<8} {est[r.name]['steps']:>10.3g}  "
-              f"{_duration(est[r.name]['seconds'])}")
-    todo = sum(est[r.name]["seconds"] for r in sweep.runs if states[r.name] != "done")
-    print(f"to do: {sum(s != 'done' for s in states.values())} runs, ~{_duration(todo)} of one core "
-          f"at {RUN_SPEED:.3g} particle-steps/s, ~{_duration(todo / workers)} on {workers} workers "
-          "(a-priori estimate, good to a factor ~2)")
+        lines = [json.dumps({"name": r.name, "grid": r.grid, "state": states[r.name],
+                             "estimated_steps": est[r.name]["steps"],
+                             "estimated_s": est[r.name]["seconds"]}, default=list)
+                 for r in sweep.runs]
+    else:
+        width = max(len(r.name) for r in sweep.runs)
+        lines.append(f"sweep {sweep.path}: {len(sweep.runs)} runs from {sweep.base_path.name} "
+                     f"into {out}")
+        lines.append(f"{'run':<{width}}  {'state':<8} {'est. steps':>10}  est. time")
+        lines += [f"{r.name:<{width}}  {states[r.name]:<8} {est[r.name]['steps']:>10.3g}  "
+                  f"{_duration(est[r.name]['seconds'])}" for r in sweep.runs]
+        todo = sum(est[r.name]["seconds"] for r in sweep.runs if states[r.name] != "done")
+        lines.append(f"to do: {sum(s != 'done' for s in states.values())} runs, ~{_duration(todo)} "
+                     f"of one core at {RUN_SPEED:.3g} particle-steps/s, ~{_duration(todo / workers)} "
+                     f"on {workers} workers (a-priori estimate, good to a factor ~2)")
+    print("\n".join(lines), file=stdout)
     return exitcodes.OK
 
 
@@ -252,9 +256,11 @@ class _Status:
 
 
 def run_sweep(sweep: Sweep, out: Path, scheduler=None, workers=None, threads: int = 1,
-              retries: int = 2, tls=None, quiet: bool = False, as_json: bool = False) -> int:
-    """Run (or finish) every run of ``sweep`` into ``out`` (module docstring); returns the exit
-    code: OK when every run is done, FAILED otherwise."""
+              retries: int = 2, tls=None, quiet: bool = False, as_json: bool = False,
+              stdout=None) -> int:
+    """Run (or finish) every run of ``sweep`` into ``out`` (module docstring; ``as_json``: one
+    JSON object per run on ``stdout`` at the end); returns the exit code: OK when every run is
+    done, FAILED otherwise."""
     out.mkdir(parents=True, exist_ok=True)
     manifest = Manifest(out, sweep)
     tables, specs = {}, {}
@@ -301,7 +307,7 @@ def run_sweep(sweep: Sweep, out: Path, scheduler=None, workers=None, threads: in
     bad = [e["name"] for e in entries if e["status"] != "done"]
     if as_json:
         for e in entries:
-            print(json.dumps(e, default=list))
+            print(json.dumps(e, default=list), file=stdout or sys.stdout)
     if not quiet:
         print(f"sweep: {len(entries) - len(bad)}/{len(entries)} runs done in {out}"
               + (f"; not done: {', '.join(bad)} (see {out / MANIFEST})" if bad else ""),
@@ -351,10 +357,14 @@ def sweep_command(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out} exists and is not a directory")
-    if args.dry_run:
-        workers = args.workers or (sweep.cluster or {}).get("jobs") or max(
-            1, (os.cpu_count() or 1) // args.threads_per_run)
-        return dry_run(sweep, out, workers, args.json)
-    return run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers,
-                     threads=args.threads_per_run, retries=args.retries, tls=tls,
-                     quiet=args.quiet, as_json=args.json)
+    stdout = sys.stdout
+    # stdout is for the tables and JSON lines only: Taichi prints its banner there when the
+    # engine's numpy twins (the pull-off force of the estimate) are first imported
+    with contextlib.redirect_stdout(sys.stderr):
+        if args.dry_run:
+            workers = args.workers or (sweep.cluster or {}).get("jobs") or max(
+                1, (os.cpu_count() or 1) // args.threads_per_run)
+            return dry_run(sweep, out, workers, args.json, stdout)
+        return run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers,
+                         threads=args.threads_per_run, retries=args.retries, tls=tls,
+                         quiet=args.quiet, as_json=args.json, stdout=stdout)
