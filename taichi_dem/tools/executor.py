@@ -293,6 +293,7 @@ class Executor:
                 try:
                     result = fut.result()
                 except Exception as exc:  # the task raised, or its worker died (KilledWorker)
+                    fut.release()
                     if attempts[key] <= retries:
                         new = submit(key)
                         futures[new] = key
@@ -300,6 +301,9 @@ class Executor:
                         continue
                     yield Outcome(key, None, f"{type(exc).__name__}: {exc}", attempts[key])
                     continue
+                # a result is kept on its worker while a future refers to it, and Dask runs
+                # the task again if that worker dies: let go of it at once
+                fut.release()
                 yield Outcome(key, result, None, attempts[key])
             time.sleep(poll_s)  # events of the last tasks may still be on their way
             drain()

@@ -322,9 +322,10 @@ def _execute(sweep, out, specs, manifest, tables, progress, publish, invocation,
         invocation.update(executor=ex.describe(), executor_start_s=ex.started_s)
         progress.event(f"running on {invocation['executor']} (started in {ex.started_s:.1f} s)")
         status = _Status(manifest, est, progress, ex.n_workers())
+        finished: set[str] = set()
 
         def on_event(msg):
-            if msg.get("kind") == "start" and msg.get("name") in manifest.runs:
+            if msg.get("kind") == "start" and msg.get("name") in set(specs) - finished:
                 entry = manifest.runs[msg["name"]]
                 entry.update(status="running", host=msg["host"], attempts=entry["attempts"] + 1)
                 status.started[msg["name"]] = time.monotonic()
@@ -332,6 +333,7 @@ def _execute(sweep, out, specs, manifest, tables, progress, publish, invocation,
                 status.show()
 
         for res in ex.map(run_task, specs, retries=retries, on_event=on_event):
+            finished.add(res.key)
             entry = manifest.runs[res.key]
             if res.error is not None:
                 entry.update(status="failed", message=res.error.splitlines()[0][:500], rc=None)
