@@ -1,0 +1,72 @@
+"""Sweep throughput (a measurement, not a test): ``python -m taichi_dem.tools.bench_sweep --out DIR``.
+
+The same ``runs`` runs of ``runs/quick.toml`` (seeds 1..runs) twice: one after another, each
+``taichi-dem run`` alone, then as one ``taichi-dem sweep`` on a local cluster of ``workers``
+workers. Reported: the wall time of each, the speed-up (sequential total / sweep wall), the
+cluster start time, and the scheduler overhead per run: the time a worker spends outside the
+simulation processes, (sweep wall - cluster start - sum of the runs' process walls / workers) /
+(runs / workers) (an upper bound: it also holds the load imbalance of unequal runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from taichi_dem.tools.sweep import load_sweep
+from taichi_dem.tools.sweep_run import run_sweep
+
+QUICK = Path(__file__).resolve().parents[2] / "runs" / "quick.toml"
+
+
+def bench_sweep(out: Path, runs: int = 4, workers: int = 2, base: Path = QUICK) -> dict:
+    """Run the measurement (module docstring) into ``out``; returns the numbers."""
+    out.mkdir(parents=True, exist_ok=True)
+    sweep_file = out / "bench.toml"
+    sweep_file.write_text(f'base = "{base}"\n[grid]\n"system.seed" = {list(range(1, runs + 1))}\n')
+    sweep = load_sweep(sweep_file)
+    sequential = []
+    for run in sweep.runs:
+        cfg = out / "sequential" / f"{run.name}.toml"
+        cfg.parent.mkdir(parents=True, exist_ok=True)
+        cfg.write_text(run.config.to_toml())
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "taichi_dem.cli", "run", str(cfg), "--out",
+                        str(out / "sequential" / run.name), "--quiet", "--overwrite"], check=True)
+        sequential.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    rc = run_sweep(sweep, out / "sweep", workers=workers, quiet=True)
+    wall = time.perf_counter() - t0
+    manifest = json.loads((out / "sweep" / "manifest.json").read_text())
+    start = manifest["invocations"][-1]["executor_start_s"]
+    process = [r["wall_s"] for r in manifest["runs"]]
+    overhead = (wall - start - sum(process) / workers) / (runs / workers)
+    return {"runs": runs, "workers": workers, "base": str(base), "sweep_rc": rc,
+            "sequential_s": sequential, "sequential_total_s": sum(sequential), "sweep_wall_s": wall,
+            "speedup": sum(sequential) / wall, "cluster_start_s": start,
+            "run_process_s": process, "overhead_per_run_s": overhead}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m taichi_dem.tools.bench_sweep",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True, help="work directory (runs are written there)")
+    ap.add_argument("--runs", type=int, default=4)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--base", type=Path, default=QUICK, help="scene config (default runs/quick.toml)")
+    args = ap.parse_args(argv)
+    res = bench_sweep(Path(args.out), args.runs, args.workers, args.base.resolve())
+    print(json.dumps(res))
+    print(f"{res['runs']} runs: one after another {res['sequential_total_s']:.1f} s, sweep on "
+          f"{res['workers']} workers {res['sweep_wall_s']:.1f} s: speed-up {res['speedup']:.2f}x; "
+          f"cluster start {res['cluster_start_s']:.1f} s, scheduler overhead per run "
+          f"{res['overhead_per_run_s']:.2f} s")
+    return 0 if res["sweep_rc"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""Ensemble statistics (tools/ensemble.py) against numpy and scipy on synthetic tables: means,
+standard deviations, Student-t intervals, Welch differences, grouping and the tables."""
+
+from __future__ import annotations
+
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from taichi_dem.tools import ensemble as ens
+
+
+@pytest.mark.parametrize("n", [2, 3, 7, 30])
+def test_describe_against_scipy(n):
+    rng = np.random.default_rng(n)
+    v = rng.normal(4.0, 0.3, n)
+    s = ens.describe(np.concatenate([v, [np.nan, np.inf]]))  # non-finite values are not counted
+    lo, hi = sps.t.interval(0.95, n - 1, loc=v.mean(), scale=sps.sem(v))
+    assert s.n == n
+    assert s.mean == pytest.approx(np.mean(v), rel=1e-14)
+    assert s.std == pytest.approx(np.std(v, ddof=1), rel=1e-13)
+    assert s.ci95 == pytest.approx((hi - lo) / 2, rel=1e-12)
+
+
+def test_describe_small_samples():
+    one = ens.describe([2.5])
+    assert (one.mean, one.n) == (2.5, 1) and math.isnan(one.std) and math.isnan(one.ci95)
+    none = ens.describe([np.nan])
+    assert none.n == 0 and math.isnan(none.mean)
+
+
+@pytest.mark.parametrize("na, nb, shift", [(2, 2, 0.0), (3, 5, 0.5), (10, 4, 2.0), (20, 20, 0.05)])
+def test_welch_against_scipy(na, nb, shift):
+    rng = np.random.default_rng(na * 100 + nb)
+    a, b = rng.normal(1.0, 0.2, na), rng.normal(1.0 + shift, 0.6, nb)
+    d = ens.welch(ens.describe(a), ens.describe(b))
+    res = sps.ttest_ind(b, a, equal_var=False)
+    lo, hi = res.confidence_interval(0.95)
+    assert d.diff == pytest.approx(b.mean() - a.mean(), rel=1e-12)
+    assert d.df == pytest.approx(res.df, rel=1e-12)
+    assert d.ci95 == pytest.approx((hi - lo) / 2, rel=1e-10)
+    assert d.flagged == bool(res.pvalue < 0.05)
+
+
+def test_welch_degenerate():
+    flat = ens.describe([1.0, 1.0, 1.0])
+    assert ens.welch(flat, ens.describe([2.0, 2.0])).flagged
+    assert not ens.welch(flat, flat).flagged
+    assert math.isnan(ens.welch(ens.describe([1.0]), flat).ci95)
+
+
+def _run(name, mu, seed, e, z, render=False, P=(0.5, 1.0), cells=True):
+    """A synthetic run: flattened config, load-step table, fake cells (attributes the
+    quantities read)."""
+    k = len(e)
+    table = {"index": np.arange(k), "p_ext": np.array(P[:k]) * 3.3e-3, "P_star": np.array(P[:k]),
+             "e": np.array(e, float), "z": np.array(z, float),
+             "z_without_rattlers": np.array(z, float) + 0.01}
+    cfg = {"physics.friction": mu, "system.seed": seed, "output.render": render,
+           "backend.threads": 1}
+    fake = [SimpleNamespace(c_mean=2 * zz / (zz - 2), order=np.array([3, 3, 4, 5]),
+                            aspect_ratio_mean=0.9, fit={"alpha": 1.5 + zz}) for zz in z]
+    return ens.RunData(name, cfg, table, fake if cells else None)
+
+
+RUNS = [_run("a1", 0.5, 1, [1.0, 0.8], [3.9, 4.1], render=True), _run("a2", 0.5, 2, [1.1, 0.7], [3.8, 4.2]),
+        _run("a3", 0.5, 3, [0.9, 0.9], [4.0, 4.0], cells=False),
+        _run("b1", 10.0, 1, [1.3, 1.0], [3.6, 3.9]), _run("b2", 10.0, 2, [1.2, 1.1], [3.7, 3.8])]
+
+
+def test_groups_ignore_seed_and_output_keys():
+    groups = ens.group_runs(RUNS)
+    assert [g.label for g in groups] == ["friction=0.5", "friction=10"]
+    assert [[r.name for r in g.runs] for g in groups] == [["a1", "a2", "a3"], ["b1", "b2"]]
+    assert [g.label for g in ens.group_runs(RUNS, by=["system.seed"])] == ["seed=1", "seed=2", "seed=3"]
+    with pytest.raises(ValueError, match="not config keys"):
+        ens.group_runs(RUNS, by=["physics.fricton"])
+    assert ens.group_runs(RUNS[:3])[0].label == "all"
+
+
+def test_group_stats_and_differences():
+    ga, gb = ens.group_runs(RUNS)
+    steps = ens.group_stats(ga)
+    assert [(s.index, s.P_star, s.runs) for s in steps] == [(0, 0.5, 3), (1, 1.0, 3)]
+    for k, s in enumerate(steps):
+        e = [r.table["e"][k] for r in ga.runs]
+        assert s.stats["e"] == ens.describe(e)
+        z = [r.table["z"][k] for r in ga.runs[:2]]  # a3 has no cells: 2 values
+        assert s.stats["c_mean"].n == 2
+        assert s.stats["c_mean"].mean == pytest.approx(np.mean([2 * x / (x - 2) for x in z]))
+        assert s.stats["triangle_fraction"].mean == 0.5
+        assert s.stats["tail_alpha"].mean == pytest.approx(1.5 + np.mean(z))
+    diffs = ens.differences(steps, ens.group_stats(gb))
+    for (s, d), k in zip(diffs, (0, 1)):
+        a = [r.table["e"][k] for r in ga.runs]
+        b = [r.table["e"][k] for r in gb.runs]
+        res = sps.ttest_ind(b, a, equal_var=False)
+        assert d["e"].diff == pytest.approx(np.mean(b) - np.mean(a))
+        assert d["e"].flagged == bool(res.pvalue < 0.05)
+    bad = ens.Group("mixed", {}, [RUNS[0], _run("x", 0.5, 9, [1.0], [4.0], P=(0.7,))])
+    with pytest.raises(ValueError, match="load step 1 has p_ext"):
+        ens.group_stats(bad)
+
+
+def test_tables_and_json_are_deterministic():
+    groups = ens.group_runs(RUNS)
+    md = ens.tables(groups, markdown=True)
+    assert md == ens.tables(ens.group_runs(list(RUNS)), markdown=True)
+    lines = md.splitlines()
+    assert lines[0] == "### friction=0.5: mean ± 95 % CI over 3 runs (a1, a2, a3)"
+    head = "| step | P* | p_ext (N/m) | runs | " + " | ".join(q.label for q in ens.QUANTITIES) + " |"
+    assert lines[2] == head
+    e = ens.describe([1.0, 1.1, 0.9])
+    assert lines[4].startswith(f"| 1 | 0.5 | 0.00165 | 3 | {e.mean:.4g} ± {e.ci95:.2g} |")
+    assert "(n=2)" in lines[4]  # the cell quantities of the run without cells are left out
+    assert "### friction=10 − friction=0.5: difference ± Welch 95 % CI" in md
+    text = ens.tables(groups)
+    assert "|" not in text and "friction=10 − friction=0.5" in text
+    objs = [json.loads(x) for x in ens.json_lines(groups)]
+    assert [o.get("group") for o in objs[:4]] == ["friction=0.5"] * 2 + ["friction=10"] * 2
+    assert objs[0]["e"] == {"mean": e.mean, "std": e.std, "ci95": e.ci95, "n": 3}
+    assert objs[-1]["difference"] == ["friction=10", "friction=0.5"] and objs[-1]["load_step"] == 1
+    assert set(objs[-1]) >= {q.name for q in ens.QUANTITIES}
