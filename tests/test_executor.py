@@ -3,6 +3,7 @@ retries, the local cluster listening on 127.0.0.1 only, the Slurm cluster's job 
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -127,3 +128,59 @@ def test_slurm_cluster_from_a_cluster_table():
         with pytest.raises(ValueError, match=None) as err:
             executor.check_cluster(bad, "sweep.toml")
         assert needle in str(err.value)
+
+
+def _certificates(d: Path) -> dict[str, str]:
+    """A private CA and one certificate signed by it (openssl), as in docs/sweeps.md."""
+    def run(*args):
+        subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True)
+
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=dask-ca",
+        "-keyout", "ca.key", "-out", "ca.pem")
+    run("req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=dask", "-keyout", "dask.key",
+        "-out", "dask.csr")
+    run("x509", "-req", "-in", "dask.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+        "-CAcreateserial", "-days", "2", "-out", "dask.pem")
+    return {"ca": str(d / "ca.pem"), "cert": str(d / "dask.pem"), "key": str(d / "dask.key")}
+
+
+def test_tls_scheduler_and_worker(tmp_path):
+    """The --tls-* path: a TLS scheduler and worker started as docs/sweeps.md shows, reached
+    through the executor with the sweep's Security; a plain client is refused."""
+    if subprocess.run(["which", "openssl"], capture_output=True).returncode != 0:
+        pytest.skip("no openssl to make certificates")
+    c = _certificates(tmp_path)
+    tls = ["--tls-ca-file", c["ca"], "--tls-cert", c["cert"], "--tls-key", c["key"]]
+    sched_file = tmp_path / "scheduler.json"
+    dask = [sys.executable, "-m", "dask"]
+    procs = [subprocess.Popen(dask + ["scheduler", "--protocol", "tls", "--host", "127.0.0.1",
+                                      "--port", "0", "--no-dashboard", "--scheduler-file",
+                                      str(sched_file), *tls],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        deadline = time.monotonic() + 120
+        while not sched_file.exists():
+            assert procs[0].poll() is None and time.monotonic() < deadline
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tls://127.0.0.1:")
+        procs.append(subprocess.Popen(dask + ["worker", address, "--nthreads", "1", "--host",
+                                              "127.0.0.1", "--no-dashboard", *tls],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        sec = executor.security(c["ca"], c["cert"], c["key"])
+        with executor.Executor(scheduler=address, security=sec) as ex:
+            ex.client.wait_for_workers(1, timeout=120)
+            got = {o.key: o.result for o in ex.map(sorted, {"a": [3, 1, 2]})}
+        assert got == {"a": [1, 2, 3]}
+        from distributed import Client
+
+        with pytest.raises(Exception):  # no certificate: no connection
+            Client(address.replace("tls://", "tcp://"), timeout="3s")
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                p.kill()
