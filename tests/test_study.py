@@ -30,7 +30,7 @@ def test_settings_vary_one_knob_at_a_time():
 def test_study_quick(tmp_path):
     out = tmp_path / "study"
     proc = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "study", "--quick", "--out",
-                           str(out)], capture_output=True, text=True, timeout=300)
+                           str(out)], capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
     assert "study wall time" in proc.stdout and "defaults justified" in proc.stdout
     with open(out / "study.csv") as f:

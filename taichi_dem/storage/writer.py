@@ -22,8 +22,9 @@ A failed write (a full disk: HDF5 reports ENOSPC from a dataset write or flush) 
 (the write order above), but the HDF5 library cannot close a file whose last write failed:
 measured on h5py 3.16, ``close()`` then raises and the interpreter dies with SIGSEGV at exit
 (exit code 139), and so does letting the handle be garbage-collected. A failed writer therefore
-never closes its handle (nor lets Python free it: the dataset handles are kept for the writer's
-life); the process reports and ends with ``os._exit`` (``taichi-dem run`` exits with code 4).
+never closes its handles, nor lets Python free them (they are kept until the process ends); the
+process reports and ends with ``os._exit`` (``taichi-dem run`` exits with code 4): a normal
+interpreter exit would free them and crash.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ from taichi_dem.storage.schema import (FRAME_LAST, FRAME_NAMES, HISTORY_ATTR, KI
 from taichi_dem.storage.snapshot import Snapshot
 
 Columns = Mapping[str, tuple[str, str]]  # load-step column -> (dtype "i8" | "f8", units)
+_UNCLOSABLE: list = []  # the HDF5 handles of failed writers, never freed (module docstring)
 
 
 class RunWriteError(OSError):
@@ -371,8 +373,10 @@ class RunWriter(hdf5.Handle):
         self._release_lock()
 
     def _fail(self, exc: BaseException) -> RunWriteError:
-        """Mark the writer failed by ``exc`` (its handle is kept, never closed)."""
+        """Mark the writer failed by ``exc``; its handles are kept for the life of the process
+        (freeing them closes them: module docstring), even once the writer itself is freed."""
         self.failed = RunWriteError(self.path, exc, self._nf, self.last)
+        _UNCLOSABLE.append((self._f, self._snaps, self._loads))
         return self.failed
 
     def _abandon(self, f: h5py.File | None) -> None:
