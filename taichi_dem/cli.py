@@ -119,7 +119,7 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--tls-cert", default=None, help="this client's certificate (PEM)")
     sw.add_argument("--tls-key", default=None, help="this client's private key (PEM)")
 
-    en = sub.add_parser("ensemble", help="statistics over the seeds of a sweep: mean, std, 95 % CI; "
+    en = sub.add_parser("ensemble", help="statistics over the seeds of a sweep: mean, std, 95 %% CI; "
                         "differences between groups")
     en.add_argument("sweep_dir", help="a sweep directory (DIR of taichi-dem sweep --out DIR)")
     en.add_argument("--by", nargs="+", default=None, metavar="KEY",

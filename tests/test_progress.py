@@ -74,3 +74,10 @@ def test_non_positive_counts_refused(argv, needle, capsys):
         cli.main(argv)
     assert exc.value.code == 2
     assert needle in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", [[], ["run"], ["bench"], ["sweep"], ["ensemble"], ["study"]])
+def test_help_renders(command, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main([*command, "--help"])
+    assert exc.value.code == 0 and "usage: taichi-dem" in capsys.readouterr().out
