@@ -33,12 +33,19 @@ class Physics:
     permittivity: float = 80 * 8.85e-12  # epsilon of water, F/m
     debye_length: float = 0.304e-9  # 1/kappa, m (1 M NaCl)
     min_separation: float = 0.5e-9  # a_c, minimum separation, m
+    # how a_c enters eq. 1 (docs/physics.md §2): "shift" evaluates it at g = max(h, 0) + a_c,
+    # "cap" at g = max(h, a_c); same pull-off force F0, well depth 1.7e-20 vs 3.3e-20 J
+    min_separation_rule: str = "shift"
     dlvo_cutoff: float = 5.0e-9  # h_cut, surface gap beyond which DLVO is zero, m
     kn: float = 0.1  # normal contact stiffness, N/m
     ks: float = 0.1  # tangential contact stiffness, N/m
     cn: float = 1.0e-8  # normal dashpot, N s/m
     cs: float = 1.0e-8  # tangential dashpot, N s/m
     friction: float = 0.5  # mu, Coulomb friction coefficient, -
+    # normal force bounding friction, |f_t| <= mu max(f, 0) (docs/physics.md §2): "contact" = the
+    # contact spring-dashpot force (an unloaded adhesive contact holds mu F0), "net" = contact +
+    # DLVO force (no friction at zero net normal load)
+    friction_bound: str = "contact"
     mass_model: str = "disc"  # "disc" (thickness t) or "sphere" (radius R)
     thickness: float = 1.0  # t, disc thickness for mass_model = "disc", m
     mass_scaling: float = 1.0  # multiplies mass and moment of inertia, -
@@ -175,6 +182,8 @@ _NON_NEGATIVE = {
 }
 _CHOICES = {
     ("physics", "mass_model"): ("disc", "sphere"),
+    ("physics", "min_separation_rule"): ("shift", "cap"),
+    ("physics", "friction_bound"): ("contact", "net"),
     ("numerics", "precision"): ("f64", "f32"),
     ("backend", "arch"): ("cpu", "cuda", "vulkan", "gpu"),
     ("backend", "kernel"): ("auto", "serial", "parallel"),

@@ -49,7 +49,8 @@ def test_inputs_hold_the_scene_and_the_laws(tmp_path):
     assert r[0] == R and r[-1] == pytest.approx(2 * R + MD.h_cut, rel=1e-15)
     assert np.allclose(np.diff(r), MD.h_cut / MD.dlvo_table, rtol=1e-9)  # our table's spacing
     np.testing.assert_allclose(force, dlvo_force_np(r - 2 * R, MD.vdw, MD.edl, MD.kappa, MD.a_c,
-                                                    MD.h_on, MD.h_cut), rtol=1e-12, atol=0)
+                                                    MD.h_on, MD.h_cut, MD.min_separation_rule),
+                               rtol=1e-12, atol=0)
     assert np.all(force[r <= 2 * R] == -MD.pull_off)  # the cap below contact
     assert energy[-1] == 0 and np.all(np.diff(energy[r >= 2 * R]) > -1e-30)
     # the Hookean model: Kn, Kt, gamma = c / m_eff with m_eff = m / 2, mu, dampflag 1

@@ -53,6 +53,8 @@ def test_int_accepted_for_float_key(tmp_path):
     ("[physics]\ncn = -1e-8\n", ["cn", "-1e-08", ">= 0"]),
     ("[system]\nn = 1\n", ["n", "1", ">= 2"]),
     ("[numerics]\nprecision = \"f16\"\n", ["precision", "'f16'", "allowed"]),
+    ("[physics]\nmin_separation_rule = \"clamp\"\n", ["min_separation_rule", "'clamp'", "'shift', 'cap'"]),
+    ("[physics]\nfriction_bound = \"total\"\n", ["friction_bound", "'total'", "'contact', 'net'"]),
     ("[numerics]\ndt_safety = 1.5\n", ["dt_safety", "1.5", "<= 1"]),
     ("[system]\npacking_fraction = 0.95\n", ["packing_fraction", "0.95"]),
     ("[loading]\nP_star = [0.1, -0.2]\n", ["P_star", "-0.2", "> 0"]),
@@ -131,6 +133,20 @@ def test_no_time_scale_is_refused():
 def test_dlvo_without_cutoff_is_refused():
     with pytest.raises(ConfigError, match="dlvo_cutoff"):
         model.build_model(Config().replace(physics={"dlvo_cutoff": 0.0}))
+
+
+def test_dlvo_without_min_separation_is_refused():
+    with pytest.raises(ConfigError, match="min_separation = 0 with dlvo = true"):
+        model.build_model(Config().replace(physics={"min_separation": 0.0}))
+    assert model.build_model(Config().replace(physics={"min_separation": 0.0, "dlvo": False})).pull_off == 0
+
+
+def test_modelling_options_default_and_reach_the_model():
+    c = Config()
+    assert (c.physics.min_separation_rule, c.physics.friction_bound) == ("shift", "contact")
+    m = model.build_model(c.replace(physics={"min_separation_rule": "cap", "friction_bound": "net"}))
+    assert (m.min_separation_rule, m.friction_bound) == ("cap", "net")
+    assert m.dlvo_table_start == m.a_c and model.build_model(c).dlvo_table_start == 0.0
 
 
 def test_model_derived_numbers():

@@ -185,11 +185,63 @@ def test_friction_mu10_sticks_where_mu05_slides():
     assert np.max(np.abs(ft) / fn) > 0.5  # above what mu = 0.5 would allow: it sticks
 
 
+def test_net_friction_bound_slides_at_mu_net_load_and_not_at_zero_load():
+    """friction_bound = "net" (compiled): an unloaded adhesive pair (contact spring F0 against the
+    DLVO pull -F0) carries no friction; a pair pressed to 2 delta0 (net load F0) slides at
+    mu (f_contact - F0), where the "contact" bound (mu f_contact) lets it stick."""
+    sims = {b: make(BASE.replace(physics={"friction_bound": b}), [[5 * R, 10 * R], [7 * R, 10 * R], FAR])
+            for b in ("contact", "net")}
+    assert sims["net"].model.friction_bound == "net"
+    md = sims["net"].model
+    # unloaded, sheared at a rate whose trial force (2e-13 N) is far below mu F0 (1.7e-11 N)
+    _pair_at_delta0(sims["net"], 2e-5)
+    tr = _friction_trace(sims["net"], 6)
+    assert np.all(np.abs(tr[:, 0]) < 1e-9 * md.mu * md.pull_off)  # the net load is 0 to rounding
+    _pair_at_delta0(sims["contact"], 2e-5)
+    assert np.all(_friction_trace(sims["contact"], 6)[:, 0] > 0)  # sticks, carries friction
+    # loaded: overlap 2 delta0, trial force ks vt dt + cs vt = 1.8e-11 N between mu F0 and mu 2 F0
+    for bound, sim in sims.items():
+        x = np.array([[5 * R, 10 * R], [7 * R - 2 * md.delta0, 10 * R], FAR])
+        sim.set_state(fresh_state(x, BOX, np.array([[0.0, -5e-4], [0.0, 5e-4], [0.0, 0.0]])))
+        tr = _friction_trace(sim, 2)
+        ft, fc = tr[:, 0], tr[:, 1]
+        assert np.all(fc > 1.5 * md.pull_off)
+        if bound == "net":
+            np.testing.assert_allclose(np.abs(ft), md.mu * (fc - md.pull_off), rtol=1e-12)
+        else:
+            assert np.all(np.abs(ft) < md.mu * fc * (1 - 1e-3))
+
+
+@pytest.mark.parametrize("rule,bound", [("cap", "net"), ("cap", "contact"), ("shift", "net")])
+def test_pair_forces_of_each_option_equal_the_numpy_twins(rule, bound):
+    """The compiled options against the numpy twins on a hand-made state with a pair in the
+    "cap" plateau (gap 0.05 R < a_c = 0.1 R) and one at gap 0.3 R, besides two contacts."""
+    cfg = BASE.replace(physics={"min_separation_rule": rule, "friction_bound": bound})
+    x, v, w = _hand_made()
+    x = np.concatenate([x, [[13 * R, 10 * R], [15.05 * R, 10 * R], [13 * R, 12.3 * R]]])
+    v = np.concatenate([v, np.zeros((3, 2))])
+    w = np.concatenate([w, np.zeros(3)])
+    sim = make(cfg, x, v, w)
+    md = sim.model
+    assert (md.min_separation_rule, md.friction_bound) == (rule, bound)
+    rows = _numpy_pair_forces(md, x, v, w, BOX)
+    assert [(i, j) for i, j, *_ in rows] == [(0, 1), (0, 2), (1, 2), (3, 4), (3, 5)]
+    F = np.zeros((len(x), 2))
+    for i, j, d, fn, ft, f in rows:
+        F[i] += f
+        F[j] -= f
+    got = sim.force.to_numpy()[np.argsort(sim.particle_id.to_numpy())]
+    np.testing.assert_allclose(got, F, rtol=1e-10, atol=1e-12 * np.abs(F).max())
+    plateau = rows[3][3]  # gap 0.05 R: F(a_c) = -F0 under "cap", F(0.05 R + a_c) under "shift"
+    assert plateau == pytest.approx(-md.pull_off, rel=1e-12) if rule == "cap" else plateau > -0.8 * md.pull_off
+
+
 def _numpy_pair_forces(md, x, v, w, box):
     """Pair forces of all pairs within r_cut at a state, hist_dt = 0 (as after set_state)."""
     rows = []
     n = len(x)
-    table = forces.dlvo_table_np(md.dlvo_table, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut)
+    table = forces.dlvo_table_np(md.dlvo_table, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut,
+                                 md.min_separation_rule)
     for i in range(n):
         for j in range(i + 1, n):
             d = x[j] - x[i]
@@ -200,14 +252,15 @@ def _numpy_pair_forces(md, x, v, w, box):
                 continue
             nrm = d / r
             t = np.array([-nrm[1], nrm[0]])
-            fn = float(forces.dlvo_force_tabulated_np(h, table, md.h_cut))
-            ft = 0.0
+            fd = float(forces.dlvo_force_tabulated_np(h, table, md.dlvo_table_start, md.h_cut))
+            fn, ft = fd, 0.0
             if h < 0:
                 vrel = v[j] - v[i]
                 fc = float(forces.normal_contact_force_np(-h, vrel @ nrm, md.kn, md.cn))
-                fn += fc
+                fn = fd + fc
                 vt = vrel @ t - R * (w[i] + w[j])
-                ft = float(forces.tangential_force_np(0.0, vt, 0.0, fc, md.ks, md.cs, md.mu)[0])
+                fb = forces.friction_normal_force_np(fc, fd, md.friction_bound)
+                ft = float(forces.tangential_force_np(0.0, vt, 0.0, fb, md.ks, md.cs, md.mu)[0])
             rows.append((i, j, d, fn, ft, -fn * nrm + ft * t))
     return rows
 
@@ -375,7 +428,8 @@ def test_observers_consistent_after_run(random_discs):
         d -= b * np.round(d / b)
         r = np.sqrt(np.einsum("ij,ij->i", d, d))
         h = r - 2 * R
-        fn = (forces.dlvo_force_np(h, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut)
+        fn = (forces.dlvo_force_np(h, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut,
+                                   md.min_separation_rule)
               + md.kn * np.maximum(-h, 0))
         f_i = -(fn / r)[:, None] * d
         sigma = -np.einsum("ka,kb->ab", f_i, d) / (b[0] * b[1])
@@ -402,7 +456,8 @@ def _energy(sim):
     d -= box * np.round(d / box)
     h = np.sqrt(np.einsum("ij,ij->i", d, d)) - 2 * R
     pe = 0.5 * md.kn * np.sum(np.maximum(-h, 0) ** 2)
-    pe += sum(forces.dlvo_energy_np(g, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut, n=20001)
+    pe += sum(forces.dlvo_energy_np(g, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut,
+                                    md.min_separation_rule, n=20001)
               for g in h if g < md.h_cut)
     return ke + pe
 

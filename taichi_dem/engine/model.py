@@ -23,6 +23,8 @@ class Model:
     edl: float  # 2 pi R sigma^2 / (kappa eps) (eq. 1 repulsion force prefactor), N
     kappa: float  # inverse Debye length, 1/m
     a_c: float  # minimum separation, m
+    min_separation_rule: str  # "shift" | "cap": gap at which eq. 1 is evaluated (forces.dlvo_gap)
+    friction_bound: str  # "contact" | "net": normal force bounding friction (forces.friction_normal_force)
     h_on: float  # DLVO switch start (gap), m
     h_cut: float  # DLVO cutoff (gap), m
     kn: float  # N/m
@@ -41,7 +43,8 @@ class Model:
     max_overlap: float  # overlap that stops the run, m
     dlvo_table: int  # samples of the tabulated DLVO force (0 = direct evaluation)
     pull_off: float  # F0: net attraction at contact (eq. 1 at h = a_c), N
-    adhesion_energy: float  # work to separate an adhesive pair at rest to h_cut, J (0 without DLVO)
+    adhesion_energy: float  # work to separate an adhesive pair at rest to h_cut, J (0 without DLVO;
+    #                         it follows min_separation_rule through the well depth)
 
     @property
     def delta0(self) -> float:
@@ -56,6 +59,13 @@ class Model:
         overlap of 1 % of R, 0.5 k_n (0.01 R)^2.
         """
         return self.adhesion_energy if self.adhesion_energy > 0 else 0.5 * self.kn * (0.01 * self.radius) ** 2
+
+    @property
+    def dlvo_table_start(self) -> float:
+        """First sampled gap of the DLVO table (m): 0, or a_c under the "cap" rule."""
+        from taichi_dem.engine.forces import dlvo_table_start  # numpy twins, no Taichi needed
+
+        return dlvo_table_start(self.a_c, self.min_separation_rule)
 
     @property
     def pressure_scale(self) -> float:
@@ -138,17 +148,22 @@ def build_model(cfg: Config, *, warn=warn_stderr) -> Model:
     h_cut = p.dlvo_cutoff if p.dlvo else 0.0
     if p.dlvo and h_cut <= 0:
         raise ConfigError("[physics] dlvo_cutoff = 0 with dlvo = true: need a cutoff gap > 0 m")
+    if p.dlvo and p.min_separation <= 0:
+        raise ConfigError("[physics] min_separation = 0 with dlvo = true: eq. 1 diverges at contact, "
+                          "need a_c > 0 m")
     from taichi_dem.engine.forces import dlvo_force_np, dlvo_energy_np  # numpy twins, no Taichi needed
 
     h_on = 0.5 * h_cut
-    F0 = -float(dlvo_force_np(0.0, vdw, edl, kappa, p.min_separation, h_on, h_cut)) if p.dlvo else 0.0
-    work = float(dlvo_energy_np(0.0, vdw, edl, kappa, p.min_separation, h_on, h_cut)) if p.dlvo else 0.0
+    rule = p.min_separation_rule
+    F0 = -float(dlvo_force_np(0.0, vdw, edl, kappa, p.min_separation, h_on, h_cut, rule)) if p.dlvo else 0.0
+    work = float(dlvo_energy_np(0.0, vdw, edl, kappa, p.min_separation, h_on, h_cut, rule)) if p.dlvo else 0.0
     delta0 = F0 / p.kn if p.kn > 0 else 0.0
     adhesion = -work + 0.5 * F0 * delta0  # energy to pull a pair apart from rest, J
     skin = n.skin * R
     r_cut = 2 * R + h_cut
     return Model(
         radius=R, mass=m, inertia=inertia, vdw=vdw, edl=edl, kappa=kappa, a_c=p.min_separation,
+        min_separation_rule=rule, friction_bound=p.friction_bound,
         h_on=h_on, h_cut=h_cut, kn=p.kn, ks=p.ks, cn=p.cn, cs=p.cs, mu=p.friction,
         dlvo=p.dlvo, tangential=p.tangential, rotation=p.rotation, dt=dt, dt_limit=limit,
         dlvo_table=n.dlvo_table if p.dlvo else 0, r_cut=r_cut, r_list=r_cut + skin, skin=skin, max_overlap=n.max_overlap * R,

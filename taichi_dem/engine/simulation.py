@@ -14,9 +14,10 @@ Order of one step (velocity Verlet, dt from the Model):
    with s = 1 + rate dt the affine box scaling of this step (homogeneous remapping; v is the
    peculiar velocity); wrap x into the new box.
 2. ``pair_forces`` (the pairs i < j of the neighbour list, in blocks of LANES pairs computed as
-   SIMD vectors): minimum-image branch, gap h = r - 2R; DLVO (eq. 1, capped at a_c, switched off
-   smoothly at h_cut) plus, for h < 0, the normal spring-dashpot and the tangential
-   spring-dashpot-slider with per-pair history (relative velocity includes the affine part
+   SIMD vectors): minimum-image branch, gap h = r - 2R; DLVO (eq. 1 with the minimum separation
+   of ``physics.min_separation_rule``, switched off smoothly at h_cut) plus, for h < 0, the normal
+   spring-dashpot and the tangential spring-dashpot-slider with per-pair history (bound by the
+   normal force of ``physics.friction_bound``; relative velocity includes the affine part
    rate * branch). Each pair writes its force on i and its torque into the list's pair buffer
    (no atomics).
 3. ``kick_check`` (per disc): gathers the forces of its pairs from the pair buffer in a fixed
@@ -48,8 +49,8 @@ import taichi as ti
 from taichi_dem.config import Config
 from taichi_dem.engine import backend
 from taichi_dem.engine.controller import EquilibriumCriteria, servo_rate
-from taichi_dem.engine.forces import (dlvo_force, dlvo_force_tabulated, dlvo_table_np, normal_contact_force,
-                     tangential_force)
+from taichi_dem.engine.forces import (dlvo_force, dlvo_force_tabulated, dlvo_table_np,
+                                     friction_normal_force, normal_contact_force, tangential_force)
 from taichi_dem.engine.model import Model, build_model, warn_stderr
 from taichi_dem.engine.neighbor import NeighborList, min_image_inside
 from taichi_dem.geometry import minimum_image, unit_tangent
@@ -153,11 +154,12 @@ class Simulation:
         self._err_value = ti.field(ti.f64, ())
         self._err_index = ti.field(ti.i32, ())
         ntab = max(md.dlvo_table, 1)
-        self.dlvo_table = ti.field(fp, ntab + 1)  # N, DLVO force at h = k h_cut / n
-        self.inv_dh = ntab / md.h_cut if md.h_cut > 0 else 0.0  # 1/m
+        self.dlvo_table = ti.field(fp, ntab + 1)  # N, DLVO force at h = h_0 + k (h_cut - h_0) / n
+        span = md.h_cut - md.dlvo_table_start
+        self.inv_dh = ntab / span if span > 0 else 0.0  # 1/m
         if md.dlvo_table > 0:
             self.dlvo_table.from_numpy(dlvo_table_np(ntab, md.vdw, md.edl, md.kappa, md.a_c, md.h_on,
-                                                     md.h_cut).astype(self._np_fp))
+                                                     md.h_cut, md.min_separation_rule).astype(self._np_fp))
         self.nl = NeighborList(n, md.r_list, md.skin, self.dt, fp, self.serial,
                                cfg.numerics.pair_capacity, LANES)
         self.set_state(fresh_state(position, box, velocity, angular_velocity))
@@ -497,26 +499,28 @@ class Simulation:
         inv_r = r * (1.0 / r2)  # 1/r = r / r^2: the division runs beside the square root
         nx, ny = dx * inv_r, dy * inv_r  # unit normal i -> j; tangent t = (-ny, nx)
         h = r - 2.0 * self.model.radius
-        fn_total = zero
+        fn_dlvo = zero
         if ti.static(self.model.dlvo and self.model.dlvo_table > 0):  # zero beyond h_cut
-            fn_total = dlvo_force_tabulated(h, self.dlvo_table, self.model.dlvo_table, self.inv_dh)
+            fn_dlvo = dlvo_force_tabulated(h, self.dlvo_table, self.model.dlvo_table, self.inv_dh,
+                                           self.model.dlvo_table_start)
         elif ti.static(self.model.dlvo):
-            fn_total = dlvo_force(h, self.model.vdw, self.model.edl, self.model.kappa,
-                                  self.model.a_c, self.model.h_on, self.model.h_cut)
+            fn_dlvo = dlvo_force(h, self.model.vdw, self.model.edl, self.model.kappa, self.model.a_c,
+                                 self.model.h_on, self.model.h_cut, self.model.min_separation_rule)
         touching = h < 0.0
         overlap = ti.max(-h, 0.0)
         vx += rate[0] * dx  # relative velocity incl. the affine part rate * branch
         vy += rate[1] * dy
         fn_contact = ti.select(touching, normal_contact_force(overlap, vx * nx + vy * ny,
                                                               self.model.kn, self.model.cn), 0.0)
-        fn_total += fn_contact
+        fn_total = fn_dlvo + fn_contact
         fx, fy = -fn_total * nx, -fn_total * ny
         ft, xi_new = zero, zero
         if ti.static(self.model.tangential):
             vt = vy * nx - vx * ny
             if ti.static(self.model.rotation):
                 vt -= self.model.radius * spin
-            ft_c, xi_c = tangential_force(xi_old, vt, hist_dt, fn_contact, self.model.ks,
+            f_bound = friction_normal_force(fn_contact, fn_dlvo, self.model.friction_bound)
+            ft_c, xi_c = tangential_force(xi_old, vt, hist_dt, f_bound, self.model.ks,
                                           self.model.cs, self.model.mu)
             ft = ti.select(touching, ft_c, 0.0)
             xi_new = ti.select(touching, xi_c, 0.0)  # history deleted at separation

@@ -56,7 +56,8 @@ def write_inputs(folder, state, md, steps: int, warmup: int) -> str:
             f.write(f"{k + 1} {v[k][0]!r} {v[k][1]!r} 0.0 0.0 0.0 {w[k]!r}\n")
     samples = int(round((r_hi - R) / md.h_cut * max(md.dlvo_table, 2048))) + 1
     r = np.linspace(R, r_hi, samples)  # numpy floats: .tolist() below for plain reprs
-    force = dlvo_force_np(r - 2 * R, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut)
+    force = dlvo_force_np(r - 2 * R, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut,
+                          md.min_separation_rule)
     energy = np.concatenate([[0.0], np.cumsum(0.5 * (force[1:] + force[:-1]) * np.diff(r))])
     energy = energy[-1] - energy  # U(r) = int_r^r_hi F dr' (J)
     with open(os.path.join(folder, "dlvo.table"), "w") as f:

@@ -238,7 +238,8 @@ def micro_errors(dt_safety: float) -> dict:
         ke = 0.5 * md.mass * float((s.velocity ** 2).sum())
         r = float(np.linalg.norm(s.position[1] - s.position[0]))
         h = r - 2 * R
-        pe = float(dlvo_energy_np(h, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut))
+        pe = float(dlvo_energy_np(h, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut,
+                                     md.min_separation_rule))
         return ke + pe + (0.5 * md.kn * h * h if h < 0 else 0.0)
 
     e0, T = energy(), 2e-5
