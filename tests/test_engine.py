@@ -338,6 +338,48 @@ def test_state_round_trip_with_history(sim_full):
     assert np.sign(sim_full.contacts().tangential_force[0]) == np.sign(f_before.tangential_force[0])
 
 
+@pytest.mark.parametrize("reverse", [False, True])
+def test_tangential_history_survives_disc_sorting_and_state_round_trip(reverse):
+    """The scalar tangential stretch is the same seen from either disc of a pair. A sheared
+    sticking pair whose slot order flips when the discs are sorted by cell (``reverse``: the right
+    disc has the lower id, the sort puts the left one first) keeps its friction force through a
+    sorted rebuild, ``state()`` -> ``set_state`` and ``contacts()`` (regression: each of the
+    three flipped the stretch of such pairs, so every snapshot reload and every sort kicked the
+    packing)."""
+    cfg = BASE.replace(numerics={"sort_every": 1})
+    x = np.array([[5 * R, 10 * R], [7 * R - 3.3e-10, 10 * R], FAR])
+    if reverse:
+        x = x[[1, 0, 2]]
+    right = int(np.argmax(x[:2, 0]))
+    v = np.zeros((3, 2))
+    v[right, 1], v[1 - right, 1] = 1e-5, -1e-5
+    sim = make(cfg, x, v)
+    sim.run(20)
+
+    def friction():  # y force on the right disc (the pair's only force along y), and contacts()
+        c = sim.contacts()
+        st = sim.state(history=False)
+        i, j = c.pairs[0]
+        nrm = c.branch[0] / np.linalg.norm(c.branch[0])
+        f = sim.disc_forces()
+        assert f[i] @ np.array([-nrm[1], nrm[0]]) == pytest.approx(c.tangential_force[0], rel=1e-12)
+        assert st.position[right, 0] > st.position[1 - right, 0]
+        return f[right, 1]
+
+    before = friction()
+    assert abs(before) > 1e-13  # a stretched spring (it oscillates with the spins)
+    sim._rebuild(sort=True)
+    sim._compute_forces(sim.nl.pb, 0)
+    if reverse:
+        assert sim.particle_id.to_numpy()[:2].tolist() == [1, 0]  # the pair's slot order flipped
+    after_sort = friction()
+    sim.set_state(sim.state())
+    after_reload = friction()
+    # hist_dt = 0 in the re-evaluation: the dashpot sees the full-step velocity (2 %)
+    assert after_sort == pytest.approx(before, rel=0.05)
+    assert after_reload == pytest.approx(after_sort, rel=1e-12)
+
+
 # ---- Newton's third law and momentum in a random periodic packing -------------------------------
 NPACK = 40
 

@@ -311,11 +311,13 @@ class NeighborList:
             ob = self.old_of_new[pb.pair_j[k]]
             lo = ti.min(oa, ob)
             hi = ti.max(oa, ob)
-            sign = 1.0 if oa < ob else -1.0  # the stretch is along t, which flips with the pair
+            # no sign change when the pair's order flips: the scalar stretch is the same seen
+            # from either disc (n and t flip, and so does the vector stretch xi t of j relative
+            # to i; the pair block's vt and f_t are invariant in the same way)
             xi = 0.0
             for s in range(self.old_start[lo], self.old_start[lo + 1]):
                 if pb.old_j[s] == hi:
-                    xi = sign * pb.old_xi[s]
+                    xi = pb.old_xi[s]
             pb.xi[k] = xi
         # pad the list to whole blocks with a dummy pair (0, 1): computed, never read
         npairs = self.npairs[None]

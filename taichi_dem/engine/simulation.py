@@ -272,8 +272,7 @@ class Simulation:
         i, j, d, _, xi = self._pair_arrays()
         keep = xi != 0
         i, j, xi, d = i[keep], j[keep], xi[keep], d[keep]
-        swap = i > j  # reversing the pair flips the branch and t: xi t is unchanged
-        xi = np.where(swap, -xi, xi)
+        swap = i > j  # reversing the pair flips the branch and t, not the scalar stretch xi
         d = np.where(swap[:, None], -d, d)
         i, j = np.minimum(i, j), np.maximum(i, j)
         order = np.lexsort((j, i))
@@ -293,12 +292,16 @@ class Simulation:
         n = d / np.sqrt(r2)[:, None]
         fn = -np.einsum("ij,ij->i", f, n)  # the force on i is -fn n + ft t
         ft = f[:, 1] * n[:, 0] - f[:, 0] * n[:, 1]
-        swap = i > j  # reversing the pair flips the branch and t, not the normal force
-        d = np.where(swap[:, None], -d, d)
-        ft = np.where(swap, -ft, ft)
+        swap = i > j  # reversing the pair flips the branch, n and t, not f_n or f_t (f on j is
+        d = np.where(swap[:, None], -d, d)  # -f on i, along -t: the same scalar)
         i, j = np.minimum(i, j), np.maximum(i, j)
         order = np.lexsort((j, i))
         return Contacts(np.stack([i, j], 1)[order], fn[order], ft[order], d[order])
+
+    def disc_forces(self) -> np.ndarray:
+        """Total force on each disc (N, 2) N, original id order: the sum of its pair forces
+        (contacts and DLVO) of the last force evaluation (the last step, or ``set_state``)."""
+        return self.force.to_numpy().astype(np.float64)[self._order()]
 
     def coordination(self) -> np.ndarray:
         """Number of touching neighbours of each disc (N,), original id order."""
