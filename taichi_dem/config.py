@@ -100,6 +100,13 @@ class Loading:
     rate_tol: float = 0.02  # |box strain rate| / rate cap, -
     window: int = 2000  # steps all criteria must hold
     max_steps: int = 1_000_000  # step budget per load step (compaction included in the first)
+    # hold test after each load step (docs/physics.md §4, where the defaults are measured):
+    # servo off, box fixed, hold_steps steps (0 = no hold test); static = 1 when all three
+    # changes are within their tolerances
+    hold_steps: int = 10_000  # steps of the hold test
+    hold_pressure_tol: float = 0.05  # allowed |p_after - p_before| / p_ext, -
+    hold_z_tol: float = 0.01  # allowed |z_after - z_before| (mean coordination, all discs), -
+    hold_displacement_tol: float = 1.0  # allowed largest disc displacement / R, -
 
 
 @dataclass(frozen=True)
@@ -172,7 +179,8 @@ _POSITIVE = {
     "physics": ["radius", "density", "permittivity", "debye_length", "thickness", "mass_scaling"],
     "numerics": ["dt_safety", "skin", "max_overlap"],
     "controller": ["gain", "max_inertial_number"],
-    "loading": ["pressure_tol", "kinetic_tol", "rate_tol"],
+    "loading": ["pressure_tol", "kinetic_tol", "rate_tol", "hold_pressure_tol", "hold_z_tol",
+                "hold_displacement_tol"],
 }
 _NON_NEGATIVE = {
     "physics": ["hamaker", "charge_density", "min_separation", "dlvo_cutoff", "kn", "ks", "cn",
@@ -191,7 +199,7 @@ _CHOICES = {
 _MIN_INT = {
     ("system", "n"): 2, ("numerics", "pair_capacity"): 1, ("numerics", "sort_every"): 1,
     ("numerics", "chunk"): 1, ("numerics", "dlvo_table"): 0, ("controller", "interval"): 1, ("loading", "window"): 1,
-    ("loading", "max_steps"): 1, ("output", "snapshot_every"): 0, ("output", "frame_every"): 0,
+    ("loading", "max_steps"): 1, ("loading", "hold_steps"): 0, ("output", "snapshot_every"): 0, ("output", "frame_every"): 0,
     ("output", "frame_size"): 16, ("backend", "threads"): 1, ("system", "seed"): 0,
 }
 

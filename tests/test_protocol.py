@@ -1,16 +1,17 @@
-"""The oedometer protocol (tracker issue 3): servo accuracy, equilibrium detector, load-step table,
-live reading, bitwise resume after SIGKILL, output/file errors, and a rendered run.
+"""The oedometer protocol (tracker issues 3 and 12): servo accuracy, equilibrium detector,
+load-step table (static check included), live reading, bitwise resume after SIGKILL (also between
+a load-step snapshot and its row), the hold test leaving the trajectory unchanged, output/file
+errors, and a rendered run.
 
 Small scenes (N = 100) so the whole file runs in a few minutes on a loaded 2-core machine.
 
 Stress check of the load-step table: the table's stress includes the DLVO pairs that do not touch
 (they carry force too), so it is recomputed by loading the stored load-step snapshot (positions,
 velocities, spins, box and tangential history) into a fresh ``Simulation`` and calling
-``stress_tensor()``. That is not bitwise: the run measured the stress with the forces of its last
-step (dashpots evaluated with the half-step velocities), the fresh one with forces re-evaluated at
-the stored full-step velocities; at equilibrium the difference is small (measured ~6e-6 p; checked to 1e-4 p). Where DLVO
-is off, the stored contacts carry all the force and sigma = (1/A) [sum_c fn n (x) l - ft t (x) l
-+ sum_i m v (x) v] is also recomputed in numpy from the snapshot alone.
+``stress_tensor()``. The run measures the row from that same reloaded state, so the two agree to
+rounding. The snapshot's stored contact forces are those of the run's last step (dashpots at the
+half-step velocities), so the numpy stress from the snapshot alone (where DLVO is off: sigma =
+(1/A) [sum_c fn n (x) l - ft t (x) l + sum_i m v (x) v]) differs slightly (checked to 1e-4 p).
 """
 
 from __future__ import annotations
@@ -27,10 +28,14 @@ import pytest
 
 from taichi_dem import cli
 from taichi_dem import config as config_mod
+from taichi_dem.analysis.balance import unbalanced_force
+from taichi_dem.analysis.union_area import void_ratio_union
 from taichi_dem.engine.controller import rate_cap
+from taichi_dem.protocol.hold import HoldCriteria, hold_test
 from taichi_dem.protocol.program import pressure_program
 from taichi_dem.engine.model import build_model
 from taichi_dem.protocol.oedometer import Oedometer
+from taichi_dem.protocol.table import LOAD_STEP_COLUMNS
 from taichi_dem.storage.reader import RunReader
 
 HERE = Path(__file__).parent
@@ -278,9 +283,31 @@ def test_load_step_table_matches_its_snapshot(name, scenes, reference):
             # stress: a fresh Simulation from the snapshot (includes non-touching DLVO pairs)
             p = t["p"][i]
             assert p == pytest.approx(0.5 * (t["sxx"][i] + t["syy"][i]), rel=1e-14)
-            sig = _fresh_sim(cfg, snap).stress_tensor()
+            sim = _fresh_sim(cfg, snap)
+            sig = sim.stress_tensor()
             for key, val in (("sxx", sig[0, 0]), ("syy", sig[1, 1]), ("sxy", sig[0, 1])):
-                assert abs(t[key][i] - val) <= 1e-4 * abs(p), (key, t[key][i], val)
+                assert abs(t[key][i] - val) <= 1e-12 * abs(p), (key, t[key][i], val)
+            # void ratio of the union: the pair lenses counted once (exact if no three discs
+            # share a point, else the union is larger: lenses counted twice there)
+            assert t["e_union"][i] == void_ratio_union(snap.state.position, snap.state.box, R, pairs)
+            lens = 2 * R**2 * np.arccos(dist / (2 * R)) - 0.5 * dist * np.sqrt(4 * R**2 - dist**2)
+            area = snap.state.box[0] * snap.state.box[1]
+            a_union = area / (1 + t["e_union"][i])
+            assert solid - lens.sum() <= a_union * (1 + 1e-12) and a_union < solid
+            assert a_union == pytest.approx(solid - lens.sum(), rel=1e-3)
+            assert t["e_union"][i] > t["e"][i]
+            # force balance of the snapshot state: a static packing (DEM convention ~1e-3)
+            c = snap.contacts
+            fb = unbalanced_force(sim.disc_forces(), pairs, np.hypot(c.normal_force, c.tangential_force))
+            assert t["unbalanced_force_max"][i] == pytest.approx(fb.max, rel=1e-9)
+            assert t["unbalanced_force_mean"][i] == pytest.approx(fb.mean, rel=1e-9)
+            assert 0 < t["unbalanced_force_mean"][i] <= t["unbalanced_force_max"][i] < 0.05
+            # the hold test found it static, within the tolerances
+            ld = cfg.loading
+            assert t["static"][i] == 1
+            assert 0 <= t["hold_dp"][i] <= ld.hold_pressure_tol
+            assert abs(t["hold_dz"][i]) <= ld.hold_z_tol
+            assert 0 < t["hold_max_displacement"][i] <= ld.hold_displacement_tol
             if not cfg.physics.dlvo:  # all force is in the stored contacts: numpy sum
                 nrm = d / dist[:, None]
                 tan = np.stack([-nrm[:, 1], nrm[:, 0]], 1)
@@ -340,21 +367,26 @@ def test_reader_process_reads_while_a_run_writes(scenes, tmp_path):
 
 # ---------------------------------------------------------------------------------- resume
 def _kill_point(name, reference):
+    """(scene, snapshots written before the kill, run calls let through after it)."""
     if name == "cohesive-periodic":
-        return "cohesive", 3  # after the 3rd periodic snapshot of load step 0
+        return "cohesive", 3, 0  # after the 3rd periodic snapshot of load step 0
+    after_step0 = int(_table(reference("cohesive"))["snapshot"][0]) + 1
+    if name == "cohesive-no-row":
+        # in the hold test of load step 0: its snapshot is written, its row is not
+        return "cohesive", after_step0, 0
     if name == "cohesive-load-step":
-        # right after the load-step snapshot of load step 0: killed inside load step 1
-        return "cohesive", int(_table(reference("cohesive"))["snapshot"][0]) + 1
-    return "gas", 1  # box at the snapshot has one cell more per axis than the initial box
+        # after the hold test and the row of load step 0: killed inside load step 1
+        return "cohesive", after_step0, 1
+    return "gas", 1, 0  # box at the snapshot has one cell more per axis than the initial box
 
 
-@pytest.mark.parametrize("case", ["cohesive-periodic", "cohesive-load-step", "gas"])
+@pytest.mark.parametrize("case", ["cohesive-periodic", "cohesive-no-row", "cohesive-load-step", "gas"])
 def test_kill_resume_bitwise(case, scenes, reference, tmp_path, capsys):
-    name, k = _kill_point(case, reference)
+    name, k, skip = _kill_point(case, reference)
     cfg_path, cfg = scenes[name]
     out = tmp_path / "killed"
-    res = subprocess.run([sys.executable, str(WORKER), "killafter", str(cfg_path), str(out), str(k)],
-                         capture_output=True, text=True, timeout=300)
+    res = subprocess.run([sys.executable, str(WORKER), "killafter", str(cfg_path), str(out), str(k),
+                          str(skip)], capture_output=True, text=True, timeout=300)
     assert res.returncode == -signal.SIGKILL, res.stderr
     with RunReader(out / "run.h5") as r:
         assert r.n_snapshots == k
@@ -362,7 +394,9 @@ def test_kill_resume_bitwise(case, scenes, reference, tmp_path, capsys):
         n_rows = len(r.load_steps()["index"])
     ref_t = _table(reference(name))
     assert n_rows < len(ref_t["index"])  # killed before the end
-    assert last.kind == ("load_step" if case == "cohesive-load-step" else "periodic")
+    assert last.kind == ("load_step" if case in ("cohesive-no-row", "cohesive-load-step") else "periodic")
+    if last.kind == "load_step":  # the row of the last snapshot's load step: missing or written
+        assert n_rows == last.load_step + (case == "cohesive-load-step")
     # new run over it refused, then resumed from the CLI
     assert cli.main(["run", str(cfg_path), "--out", str(out), "--quiet", "--no-render"]) == 2
     assert "already exists" in capsys.readouterr().err
@@ -385,7 +419,63 @@ def test_kill_resume_bitwise(case, scenes, reference, tmp_path, capsys):
                 assert np.array_equal(getattr(sa.state, f), getattr(sb.state, f)), (j, f)
             for f in ("pairs", "normal_force"):
                 assert np.array_equal(getattr(sa.contacts, f), getattr(sb.contacts, f)), (j, f)
-        assert "resumed from snapshot" in (out / "log.txt").read_text()
+        log = (out / "log.txt").read_text()
+        assert "resumed from snapshot" in log
+        assert ("recording it from its snapshot" in log) == (case == "cohesive-no-row")
+
+
+def test_hold_test_leaves_the_trajectory_unchanged(scenes, reference, tmp_path):
+    """hold_steps = 0 (no hold test) and the default: bitwise the same snapshots and the same
+    values in every column but the hold test's own (and the wall time)."""
+    _, cfg = scenes["cohesive"]
+    assert cfg.loading.hold_steps > 0
+    job = Oedometer(cfg.replace(loading={"hold_steps": 0}), tmp_path, quiet=True, render=False)
+    _KEEP.append(job)
+    job.run()
+    got, ref = _table(tmp_path), _table(reference("cohesive"))
+    hold = ("hold_dp", "hold_dz", "hold_max_displacement", "static")
+    assert set(got) == set(ref) == set(LOAD_STEP_COLUMNS)
+    for col in ref:
+        if col not in hold + ("wall_s",):
+            assert np.array_equal(got[col], ref[col]), (col, got[col], ref[col])
+    assert np.all(got["static"] == -1) and np.all(ref["static"] == 1)
+    for col in hold[:3]:
+        assert np.all(np.isnan(got[col])) and np.all(np.isfinite(ref[col]))
+    with RunReader(tmp_path / "run.h5") as a, RunReader(reference("cohesive") / "run.h5") as b:
+        assert a.n_snapshots == b.n_snapshots
+        for j in range(a.n_snapshots):
+            sa, sb = a.snapshot(j), b.snapshot(j)
+            assert (sa.step, sa.kind) == (sb.step, sb.kind)
+            for f in ("position", "velocity", "angular_velocity", "box", "history_displacement"):
+                assert np.array_equal(getattr(sa.state, f), getattr(sb.state, f)), (j, f)
+    assert "no hold test (loading.hold_steps = 0)" in (tmp_path / "log.txt").read_text()
+    assert "hold test over" in (reference("cohesive") / "log.txt").read_text()
+
+
+def test_hold_test_flags_a_state_that_creeps(scenes, reference):
+    """An equilibrated load step (mu = 0.5) held with friction weakened to mu = 0.1: the
+    contacts slide, the packing rearranges (pressure falls, contacts form); the same
+    snapshot held with its own friction is static. The instantaneous criteria of the detector
+    (pressure, kinetic energy, box rate) hold at the start in both."""
+    _, cfg = scenes["cohesive"]
+    crit = HoldCriteria.from_config(cfg.loading)
+    model = build_model(cfg)
+    with RunReader(reference("cohesive") / "run.h5") as r:
+        snap = r.load_step_snapshot(0)
+        p_ext = float(r.load_steps()["p_ext"][0])
+    res = {}
+    for mu in (cfg.physics.friction, 0.1):
+        sim = _fresh_sim(cfg.replace(physics={"friction": mu}), snap)
+        p0 = sim.pressure()
+        assert sim.kinetic_energy() <= cfg.loading.kinetic_tol * model.energy_scale * sim.n
+        res[mu] = hold_test(sim, snap, p0, p_ext, crit)
+    print(res)
+    assert res[cfg.physics.friction]["static"] == 1
+    weak = res[0.1]
+    assert weak["static"] == 0
+    own = res[cfg.physics.friction]
+    assert weak["hold_dp"] > 4 * crit.pressure_tol  # measured 1.0 (own friction: 1.3e-3)
+    assert weak["hold_max_displacement"] > 20 * own["hold_max_displacement"]  # 0.85 R (0.004 R)
 
 
 # ---------------------------------------------------------------------------------- errors

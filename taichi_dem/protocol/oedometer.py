@@ -6,11 +6,16 @@ its step budget ``max_steps`` is spent (then it is recorded with ``equilibrated 
 so), and writes ``OUT/run.h5`` live: periodic snapshots every ``output.snapshot_every`` steps,
 a snapshot per load step, the load-step table. Frames go to ``OUT/frames/``.
 
+A load step closes with its snapshot, then its measurements (protocol/hold.py: force balance and
+the hold test, after which the Simulation reloads the snapshot) and its row, written last.
+
 Resume: the last snapshot of the file holds the full state (positions, velocities, angular
 velocities, box, tangential history) and the controller state; a resumed run continues from it
 and reproduces the uninterrupted run bitwise on the CPU backend, because every snapshot is also
 a canonical restart point: after writing it the running simulation reloads itself from exactly
 what was written (disc order, neighbour list and history representation), like the resumed one.
+A run killed between a load-step snapshot and its row redoes the row (hold test included) from
+that snapshot when resumed.
 """
 
 from __future__ import annotations
@@ -24,10 +29,12 @@ import numpy as np
 
 from taichi_dem import config as config_mod
 from taichi_dem.analysis.cells import prune
+from taichi_dem.analysis.union_area import void_ratio_union
 from taichi_dem.engine.controller import rate_cap
 from taichi_dem.engine.model import build_model
 from taichi_dem.pictures.render import FrameWriter
 from taichi_dem.protocol.estimate import estimate_run
+from taichi_dem.protocol.hold import HoldCriteria, balance_columns, describe, hold_test
 from taichi_dem.protocol.initial import random_loose, thermal_velocities
 from taichi_dem.protocol.program import pressure_program
 from taichi_dem.protocol.table import CONTROLLER_NAMES, LOAD_STEP_COLUMNS
@@ -89,12 +96,14 @@ class Oedometer:
         self.run_path = self.out / RUN_FILE
         check_output_path(self.run_path, mode)  # errors before any compute
         self.resume_from = None
+        self.resume_index = None  # its frame index
         self.rows: list[dict] = []
         if mode == "resume":
             with RunReader(self.run_path) as reader:
                 cfg = config_mod.from_dict(reader.config, source=str(self.run_path))
                 config_toml = reader.config_toml
                 self.resume_from = reader.last_snapshot()
+                self.resume_index = reader.n_snapshots - 1
                 table = reader.load_steps()
                 self.rows = [{k: v[i] for k, v in table.items()} for i in range(len(table["index"]))]
         self.cfg = cfg
@@ -102,6 +111,8 @@ class Oedometer:
         self.mode = mode
         self.model = build_model(cfg)
         self.program = pressure_program(cfg, self.model.pull_off)
+        self.hold = HoldCriteria.from_config(cfg.loading)
+        self.unrecorded = None  # load step whose snapshot is the resume point but has no row
         self.quiet = quiet
         self.render = render and cfg.output.render
         self.sim = None
@@ -136,9 +147,17 @@ class Oedometer:
         else:
             saved = ControllerState(**snap.controller)
             self._reload(snap.state, saved.calm)
-            # a load-step snapshot closes its load step: start the next one
-            self.ctl = ControllerState(load_step=snap.load_step + 1) if snap.kind == "load_step" \
-                else saved
+            # a load-step snapshot closes its load step: start the next one, after recording it
+            # if the run was killed before its row
+            self.ctl = saved
+            if snap.kind == "load_step":
+                if len(self.rows) not in (snap.load_step, snap.load_step + 1):
+                    raise ValueError(f"cannot resume {self.run_path}: its last snapshot closes load "
+                                     f"step {snap.load_step}, but it has {len(self.rows)} load-step rows")
+                if len(self.rows) == snap.load_step:
+                    self.unrecorded = snap.load_step
+                else:
+                    self.ctl = ControllerState(load_step=snap.load_step + 1)
             self.progress.event(f"resumed from snapshot at step {snap.step} ({snap.kind}, load "
                                 f"step {snap.load_step})")
         self.writer = RunWriter(self.run_path, self.cfg.to_dict(), self.config_toml, self.sim.n,
@@ -173,9 +192,18 @@ class Oedometer:
 
     # ------------------------------------------------------------------ the program
     def _record(self, k: int, p_ext: float, equilibrated: bool) -> dict:
+        """Close load step k: its snapshot, then its row (:meth:`_record_from`)."""
+        index, snap = self._snapshot("load_step")
+        return self._record_from(k, p_ext, equilibrated, index, snap)
+
+    def _record_from(self, k: int, p_ext: float, equilibrated: bool, index: int,
+                     snap: Snapshot) -> dict:
+        """Measure and write the row of load step k from its snapshot ``snap`` (frame ``index``),
+        which the Simulation holds exactly: every value comes from that state, the hold test
+        runs from it and the Simulation reloads it afterwards, so a resumed run redoes this
+        bitwise. The row is written last."""
         sim = self.sim
         sig = sim.stress_tensor()
-        index, snap = self._snapshot("load_step")
         z_all, z_pruned, rattlers = _z_stats(snap.contacts.pairs, sim.n)
         d = snap.contacts.branch
         overlap = (2 * self.model.radius - np.sqrt((d * d).sum(1))).max() if len(d) else 0.0
@@ -188,7 +216,12 @@ class Oedometer:
             "kinetic_energy": sim.kinetic_energy(), "equilibrated": int(equilibrated),
             "steps": self.ctl.steps_in_load, "wall_s": self.ctl.wall_s,
             "snapshot": index, "mu": self.cfg.physics.friction,
+            "e_union": void_ratio_union(snap.state.position, snap.state.box, self.model.radius,
+                                        snap.contacts.pairs),
+            **balance_columns(sim, snap),
         }
+        row.update(hold_test(sim, snap, row["p"], p_ext, self.hold))
+        self._reload(snap.state, self.ctl.calm)
         self.writer.write_load_step(row)
         self.rows.append(row)
         self._frame(snap, name=f"load_step_{k:02d}")
@@ -215,6 +248,15 @@ class Oedometer:
         self._start()
         sim, out, ld = self.sim, self.cfg.output, self.cfg.loading
         try:
+            if self.unrecorded is not None:  # killed after this load step's snapshot, before its row
+                k = self.unrecorded
+                self.progress.event(f"load step {k + 1}: recording it from its snapshot (the run "
+                                    "stopped before its row)")
+                equilibrated = self.ctl.calm >= ld.window  # the loop stops there exactly then
+                self._log_load_step(k, self._record_from(k, self.program[k], equilibrated,
+                                                         self.resume_index, self.resume_from),
+                                    equilibrated)
+                self.ctl = ControllerState(load_step=k + 1)
             for k in range(self.ctl.load_step, len(self.program)):
                 p_ext = self.program[k]
                 if self.ctl.load_step != k:
@@ -248,13 +290,7 @@ class Oedometer:
                     if self.frames and out.frame_every > 0 and step % out.frame_every == 0:
                         self._frame(snap or self._snapshot_like())
                     self.progress.line(self._status(k, p_ext, done / dt if dt > 0 else 0.0))
-                row = self._record(k, p_ext, equilibrated)
-                msg = "equilibrated" if equilibrated else (
-                    f"NOT equilibrated within max_steps = {ld.max_steps} (recorded as such)")
-                self.progress.event(
-                    f"load step {k + 1} {msg}: p = {row['p']:.4g} N/m (p_ext {p_ext:.4g}), "
-                    f"e = {row['e']:.4f}, z = {row['z']:.3f}, z_nr = {row['z_without_rattlers']:.3f}, "
-                    f"steps = {row['steps']}, wall = {row['wall_s']:.1f} s")
+                self._log_load_step(k, self._record(k, p_ext, equilibrated), equilibrated)
         except SimulationError as exc:
             last = exc.state
             np.savez(self.out / "last_good_state.npz", position=last.position,
@@ -268,6 +304,15 @@ class Oedometer:
             self.writer.close()
             self.progress.close()
         return self.rows
+
+    def _log_load_step(self, k: int, row: dict, equilibrated: bool):
+        msg = "equilibrated" if equilibrated else (
+            f"NOT equilibrated within max_steps = {self.cfg.loading.max_steps} (recorded as such)")
+        self.progress.event(
+            f"load step {k + 1} {msg}: p = {row['p']:.4g} N/m (p_ext {row['p_ext']:.4g}), "
+            f"e = {row['e']:.4f}, e_union = {row['e_union']:.4f}, z = {row['z']:.3f}, "
+            f"z_nr = {row['z_without_rattlers']:.3f}, steps = {row['steps']}, "
+            f"wall = {row['wall_s']:.1f} s; {describe(row, self.hold)}")
 
     def _snapshot_like(self) -> Snapshot:
         """The running state as a Snapshot record for a frame, without writing it."""

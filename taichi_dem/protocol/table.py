@@ -18,13 +18,21 @@ LOAD_STEP_COLUMNS: dict[str, tuple[str, str]] = {
     "sxx": ("f8", "N/m (compressive positive)"),
     "sxy": ("f8", "N/m (compressive positive)"),
     "syy": ("f8", "N/m (compressive positive)"),
-    "e": ("f8", "1 (void ratio)"),
+    "e": ("f8", "1 (void ratio (A_box - N pi R^2) / (N pi R^2), overlaps counted twice)"),
+    "e_union": ("f8", "1 (void ratio with the union area of the discs, overlaps counted once)"),
     "z": ("f8", "1 (mean coordination, all discs)"),
     "z_without_rattlers": ("f8", "1"),
     "rattler_fraction": ("f8", "1"),
     "max_overlap_over_R": ("f8", "1"),
     "kinetic_energy": ("f8", "J"),
     "equilibrated": ("i8", "bool (0/1)"),
+    "unbalanced_force_max": ("f8", "1 (max over non-rattler discs of |net force| / mean contact force)"),
+    "unbalanced_force_mean": ("f8", "1 (mean over non-rattler discs of |net force| / mean contact force)"),
+    "hold_dp": ("f8", "1 (hold test: |p_after - p_before| / p_ext; nan without hold test)"),
+    "hold_dz": ("f8", "1 (hold test: z_after - z_before; nan without hold test)"),
+    "hold_max_displacement": ("f8", "1 (hold test: largest disc displacement / R; nan without)"),
+    "static": ("i8", "1 static by the hold test, 0 drifted beyond the loading.hold_*_tol, "
+                     "-1 no hold test (loading.hold_steps = 0)"),
     "steps": ("i8", "1 (steps used in this load step)"),
     "wall_s": ("f8", "s"),
     "snapshot": ("i8", "1 (index of its snapshot)"),
@@ -34,14 +42,14 @@ LOAD_STEP_COLUMNS: dict[str, tuple[str, str]] = {
 # the controller values every snapshot carries (the box strain rate is part of the State)
 CONTROLLER_NAMES = list(ControllerState().as_dict())
 
-SUMMARY_FIRST = ("index", "p_ext", "p", "P_star", "e", "z", "z_without_rattlers",
-                 "rattler_fraction", "equilibrated", "steps", "wall_s")
-_BOOL = ("equilibrated",)
+SUMMARY_FIRST = ("index", "p_ext", "p", "P_star", "e", "e_union", "z", "z_without_rattlers",
+                 "rattler_fraction", "equilibrated", "static", "steps", "wall_s")
+_BOOL = ("equilibrated", "static")  # static: -1 (no hold test) is null in JSON, "-" in text
 
 
 def _json_value(v: Any, integer: bool, boolean: bool) -> Any:
     if boolean:
-        return bool(v)
+        return None if int(v) < 0 else bool(v)
     if integer:
         return int(v)
     v = float(v)
@@ -71,7 +79,7 @@ def summary_text(table: dict, header: str) -> str:
 
     def fmt(c: str, v: Any) -> str:
         if c in _BOOL:
-            return "yes" if v else "no"
+            return "-" if int(v) < 0 else ("yes" if v else "no")
         return str(int(v)) if table[c].dtype.kind in "iu" else f"{float(v):.4g}"
 
     cells = [[fmt(c, table[c][r]) for c in cols] for r in range(rows)]
