@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -121,19 +120,20 @@ def _summary(path: str, as_json: bool) -> int:
 def cells_command(run_path: str, as_json: bool, out: str | None) -> int:
     """``taichi-dem cells RUN.h5 [--json] [--out F]``: analyse, write the companion file, report.
 
-    Prints one JSON object per load step with ``--json`` (non-finite numbers as null), else a
-    short table. Returns the exit status 0.
+    Prints one JSON object per load step with ``--json`` (``LoadStepCells.as_json``: every
+    scalar, the tail fits as ``tail_*`` and ``tail_bond_*``, ``ba_by_order``; non-finite numbers
+    as null), else a short table. Returns the exit status 0.
     """
     from taichi_dem.analysis.run_cells import write_run_cells   # scipy, h5py: lazy
 
     path, steps = write_run_cells(run_path, out)
     if as_json:
         for st in steps:
-            print(json.dumps({k: None if isinstance(v, float) and not math.isfinite(v) else v
-                              for k, v in st.scalars().items()}))
+            print(json.dumps(st.as_json()))
     else:
         cols = ("load_step", "p_ext", "n_cells", "z", "c_mean", "euler", "area_residual_rel",
-                "non_disc_faces", "aspect_ratio_mean", "fit_alpha", "fit_preferred")
+                "non_disc_faces", "aspect_ratio_mean", "ellipse_aspect_ratio_mean", "tail_xmin",
+                "tail_alpha", "tail_p_gof", "tail_preferred")
         print(" ".join(f"{c:>14}" for c in cols))
         for st in steps:
             s = st.scalars()

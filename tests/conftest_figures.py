@@ -50,7 +50,8 @@ def make_run_file(path, mu: float = 0.5, n_steps: int = 4, n: int = 300, seed: i
             row = {c: 0 for c in LOAD_STEP_COLUMNS}
             row.update(index=i, p_ext=p_ext, P_star=p_ext * 2 * RADIUS / 1e-9,
                        p=p_ext * (1 + 0.01 * i), sxx=p_ext, syy=p_ext, sxy=0.0,
-                       e=0.6 - 0.05 * i, z=z, z_without_rattlers=z + 0.1,
+                       e=0.6 - 0.05 * i, e_union=0.62 - 0.05 * i, static=1, z=z,
+                       z_without_rattlers=z + 0.1,
                        rattler_fraction=0.02, max_overlap_over_R=0.01, kinetic_energy=1e-20,
                        equilibrated=1, steps=1000, wall_s=2.0, snapshot=k, mu=mu)
             w.write_load_step(row)

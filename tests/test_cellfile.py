@@ -8,7 +8,10 @@ import pytest
 
 from taichi_dem.analysis import packings as P
 from taichi_dem.analysis.cells import find_cells
+from taichi_dem.analysis.shape import ba_by_order, cell_ellipses
+from taichi_dem.analysis.tailfit import tail_fit
 from taichi_dem.cli import cells_command
+from taichi_dem.geometry import minimum_image
 from taichi_dem.protocol.table import LOAD_STEP_COLUMNS
 from taichi_dem.state import Contacts, State
 from taichi_dem.analysis.results import read_cells
@@ -21,7 +24,8 @@ from taichi_dem.storage.writer import RunWriter
 def _snap(x, box, pairs, k):
     m, n = len(pairs), len(x)
     state = State(x, np.zeros((n, 2)), np.zeros(n), box, np.zeros(2), step=k, time=0.1 * k)
-    return Snapshot(state, Contacts(pairs, np.zeros(m), np.zeros(m), np.zeros((m, 2))),
+    branch = minimum_image(x[pairs[:, 1]] - x[pairs[:, 0]], box)
+    return Snapshot(state, Contacts(pairs, np.zeros(m), np.zeros(m), branch),
                     kind="load_step", load_step=k)
 
 
@@ -63,12 +67,33 @@ def test_cells_command_writes_and_loads(tmp_path, capsys):
         assert d["z"] == pytest.approx(ref.z) and d["c_mean"] == pytest.approx(ref.c_mean)
         assert abs(d["area_residual"]) < 1e-9 * box.prod()
         assert d["aspect_ratio_mean"] == pytest.approx(ref.aspect_ratio.mean())
-        assert "fit_alpha" in d and "fit_preferred" in d and "fit_p_value" in d
+        # the names scripts rely on: per order class mean b/a and count of both estimators
+        ell = cell_ellipses(x, box, ref.members, ref.member_offsets)
+        keep = ~ref.encloses_floating
+        for est, ratio in (("area_tensor", ref.aspect_ratio), ("vertex_ellipse", ell.aspect_ratio)):
+            want = ba_by_order(ref.order[keep], ratio[keep])
+            for k, label in enumerate(want.label):
+                got = d["ba_by_order"][label]
+                assert got["count"] == want.count[k]
+                assert got[est] == (pytest.approx(want.mean[k], rel=1e-12) if want.count[k] else None)
+        assert d["ellipse_aspect_ratio_mean"] == pytest.approx(ell.aspect_ratio[keep].mean())
+        # the full CSN fit, and the same on volumes over the mean bond disc
+        fit = tail_fit(ref.area_over_vg[keep]).as_dict()
+        for k in ("xmin", "alpha", "alpha_err", "p_gof", "lr_exponential", "lr_lognormal",
+                  "lr_truncated_power_law", "preferred"):
+            assert d[f"tail_{k}"] == (fit[k] if isinstance(fit[k], str) else pytest.approx(fit[k], rel=1e-12))
+        bond = np.mean(np.hypot(*minimum_image(x[pairs[:, 1]] - x[pairs[:, 0]], box).T))
+        assert d["bond_length_mean"] == pytest.approx(bond, rel=1e-12)
+        assert d["tail_bond_alpha"] == pytest.approx(fit["alpha"], rel=1e-9)  # a rescaled x
+        assert d["tail_bond_xmin"] == pytest.approx(fit["xmin"] * (2 * r / bond) ** 2, rel=1e-12)
+        assert not any(k.startswith("fit_") for k in d)  # the old fixed-x_min fit is gone
     assert lines[0]["p_ext"] == 10.0 and lines[1]["load_step"] == 1
     with h5py.File(cells_path(run)) as f:
-        assert f.attrs["schema"] == "taichi-dem-cells" and f.attrs["version"] == 1
+        assert f.attrs["schema"] == "taichi-dem-cells" and f.attrs["version"] == 2
         assert f.attrs["source"] == str(run)
         assert f["summary/z"].shape == (2,)
+    # the record read back from the file is the one printed (JSON floats round-trip exactly)
+    assert [st.as_json() for st in read_cells(run)] == lines
     steps = load_cells(run)
     ref = find_cells(*packs[1][:3], radius=1.0)
     np.testing.assert_array_equal(steps[1]["order"], ref.order)
@@ -132,6 +157,6 @@ def test_bad_input_is_named_before_anything_is_written(tmp_path):
     assert not out.exists()
     # a cells file whose steps are not LoadStepCells records: read_cells names the keys
     write_cells_file(cells_path(run), run, 1.0, [({"z": 4.0, "extra": 1}, {"order": np.array([3])})])
-    with pytest.raises(ValueError, match=r"step 0: missing \['load_step', .*'fit_\*'\], "
-                                         r"unexpected \['extra'\]"):
+    with pytest.raises(ValueError, match=r"step 0: missing \['load_step', .*'tail_xmin', .*"
+                                         r"'tail_bond_preferred'\], unexpected \['extra'\]"):
         read_cells(run)

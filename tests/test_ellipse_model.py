@@ -39,6 +39,29 @@ def test_polygon_geometry(c, beta):
     assert p["area"] == pytest.approx(shoelace, rel=1e-12)
 
 
+@pytest.mark.parametrize("c, beta, side", [(5, 0.6, 1.8), (8, 0.4, 1.5), (4, 1.0, 1.9)])
+def test_polygon_with_a_shorter_side(c, beta, side):
+    """Sides of side R (the mean bond 2R - overlap): every chord that long, same ellipse shape,
+    the area scales with side^2."""
+    p = inscribed_polygon(c, beta, radius=0.5, side=side)
+    v = p["vertices"]
+    np.testing.assert_allclose(np.hypot(*(np.roll(v, -1, 0) - v).T), side * 0.5, rtol=1e-9)
+    np.testing.assert_allclose((v[:, 0] / p["a"]) ** 2 + (v[:, 1] / p["b"]) ** 2, 1.0, rtol=1e-12)
+    assert p["b"] / p["a"] == pytest.approx(beta, rel=1e-12)
+    x, y = v.T
+    assert p["area"] == pytest.approx(0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y), rel=1e-12)
+    full = cell_volume_ratio(c, beta)
+    assert cell_volume_ratio(c, beta, side=side) == pytest.approx(full * (side / 2) ** 2, rel=1e-12)
+    m = model_curves([c, 7], [beta], side=side)
+    assert m["side"] == side
+    np.testing.assert_allclose(m["v_over_vg"], model_curves([c, 7], [beta])["v_over_vg"] * (side / 2) ** 2,
+                               rtol=1e-12)
+    if beta == 1.0:
+        assert regular_polygon_ratio(c, side) == pytest.approx(cell_volume_ratio(c, 1.0, side), rel=1e-9)
+    with pytest.raises(ValueError, match="side: 0"):
+        cell_volume_ratio(c, beta, side=0)
+
+
 def test_volume_decreases_with_elongation_and_curves():
     m = model_curves([5, 8], [1.0, 0.7, 0.4])["v_over_vg"]
     assert m.shape == (3, 2) and np.all(np.diff(m, axis=0) < 0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import math
 import re
 
 import pytest
@@ -33,7 +34,8 @@ def test_report_contains_every_figure_and_the_table(two_runs, tmp_path):
         assert base64.b64decode(b64)[:8] == b"\x89PNG\r\n\x1a\n"
     # per-step table: one table per run, 3 rows each, with its headings
     assert text.count("<th>c̄</th>") == 2 and text.count("<th>⟨b/a⟩</th>") == 2
-    assert "α (power law)" in text and "λ (exponential)" in text
+    assert "α (power law)" in text and "p_gof" in text and "R norm. vs lognormal" in text
+    assert "<th>e_union</th>" in text and "<th>static</th>" in text
     assert text.count("<tr><td>3</td>") == 2           # step 3 of each run
     assert "μ = 0.5" in text and "μ = 10" in text
     assert "steps/s" in text and "[physics]" in text and "mu = 10.0" in text
@@ -47,6 +49,14 @@ def test_step_table_values(two_runs):
     for r in rows:   # exact Euler relation on the torus for the fixture packings
         assert abs(r[i_c] - r[i_pred]) < 1e-9
     assert rows[0][head.index("e")] == pytest.approx(0.6)
+    assert rows[0][head.index("e_union")] == pytest.approx(0.62) and rows[0][head.index("static")] == "yes"
+    for r, st in zip(rows, rd.cells):  # the tail columns are the cells file's CSN fit
+        assert r[head.index("α (power law)")] == st.tail["alpha"] or math.isnan(st.tail["alpha"])
+        assert r[head.index("x_min")] == st.tail["xmin"] or math.isnan(st.tail["xmin"])
+        assert r[head.index("R norm. vs truncated power law")] == st.tail["lr_truncated_power_law_norm"] \
+            or math.isnan(st.tail["lr_truncated_power_law_norm"])
+        assert r[head.index("preferred")] == st.tail["preferred"].replace("_", " ")
+        assert r[head.index("⟨b/a⟩ vertex ellipse")] == st.ellipse_aspect_ratio_mean
 
 
 def test_report_without_cells_explains(tmp_path):

@@ -1,18 +1,21 @@
 """Elliptical-polygon model of cell volume (paper Fig. 9; Matsushima & Blumenfeld).
 
-A cell of order c is modelled as a c-gon with all sides equal to 2R (touching discs) inscribed
-in an ellipse of semi-axes a >= b, aspect ratio beta = b/a. Vertex k sits at parametric angle
+A cell of order c is modelled as a c-gon with all sides equal to s inscribed in an ellipse of
+semi-axes a >= b, aspect ratio beta = b/a: s = 2R for touching discs, or the snapshot's mean bond
+length 2R - (mean overlap) (``side``; docs/physics.md §5), which the loaded packings need: the
+polygon scales as s^2. Vertex k sits at parametric angle
 t_k, P_k = (a cos t_k, b sin t_k). **Vertex-phase convention: vertex 0 on the major axis,
 t_0 = 0.** The steps Delta_k = t_{k+1} - t_k and the size a solve
 
     |P_{k+1} - P_k| = 2 sin(Delta_k/2) sqrt(a^2 sin^2 m_k + b^2 cos^2 m_k) = 2R,
     m_k = t_k + Delta_k/2,   sum_k Delta_k = 2 pi,
 
-(c + 1 equations, c + 1 unknowns), solved by scipy least squares with continuation in beta from
-the regular polygon at beta = 1 (a = R / sin(pi/c), Delta_k = 2 pi / c). The area is the affine
-image of the circle polygon, v_c = (a b / 2) sum_k sin Delta_k; the model returns v_c / v_g with
-v_g = pi R^2. Checks: beta = 1 gives c cot(pi/c) / pi; c = 4 (vertices on the axes under this
-convention) gives 8 beta / (pi (1 + beta^2)).
+(c + 1 equations, c + 1 unknowns; here for s = 2R), solved by scipy least squares with
+continuation in beta from the regular polygon at beta = 1 (a = R / sin(pi/c), Delta_k = 2 pi / c).
+The area is the affine image of the circle polygon, v_c = (a b / 2) sum_k sin Delta_k; the model
+returns v_c / v_g with v_g = pi R^2, times (s / 2R)^2 for another side. Checks: beta = 1 gives
+c cot(pi/c) / pi; c = 4 (vertices on the axes under this convention) gives
+8 beta / (pi (1 + beta^2)).
 """
 
 from __future__ import annotations
@@ -23,10 +26,16 @@ from scipy.optimize import least_squares
 __all__ = ["inscribed_polygon", "cell_volume_ratio", "model_curves", "regular_polygon_ratio"]
 
 
-def regular_polygon_ratio(c) -> np.ndarray:
-    """v_c / v_g of the regular c-gon with side 2R: c cot(pi/c) / pi (beta = 1)."""
+def _side_scale(side: float) -> float:
+    if not (np.isfinite(side) and side > 0):
+        raise ValueError(f"side: {side!r}; the polygon side in units of R must be finite and > 0")
+    return (float(side) / 2.0) ** 2
+
+
+def regular_polygon_ratio(c, side: float = 2.0) -> np.ndarray:
+    """v_c / v_g of the regular c-gon with side s = ``side`` R: c cot(pi/c) / pi (s/2R)^2 (beta = 1)."""
     c = np.asarray(c, dtype=np.float64)
-    return c / np.tan(np.pi / c) / np.pi
+    return c / np.tan(np.pi / c) / np.pi * _side_scale(side)
 
 
 def _residual(u: np.ndarray, beta: float) -> np.ndarray:
@@ -58,14 +67,15 @@ def _solve(c: int, beta: float, n_steps: int = 0) -> np.ndarray:
     return u
 
 
-def inscribed_polygon(c: int, beta: float, radius: float = 1.0) -> dict:
-    """Equal-sided (2R) c-gon inscribed in an ellipse of aspect beta, vertex 0 on the major axis.
+def inscribed_polygon(c: int, beta: float, radius: float = 1.0, side: float = 2.0) -> dict:
+    """Equal-sided c-gon, side ``side`` R (default 2R), inscribed in an ellipse of aspect beta,
+    vertex 0 on the major axis; radius R in m.
 
     Returns {"a", "b" (m), "delta" (c,) rad, "vertices" (c,2) m counter-clockwise,
-    "area" m^2, "area_over_vg"}.
+    "area" m^2, "area_over_vg" (v_g = pi R^2)}.
     """
     u = _solve(c, float(beta))
-    a, delta = u[0] * radius, u[1:]
+    a, delta = u[0] * radius * np.sqrt(_side_scale(side)), u[1:]
     b = beta * a
     t = np.concatenate([[0.0], np.cumsum(delta)[:-1]])
     area = 0.5 * a * b * np.sin(delta).sum()
@@ -74,14 +84,16 @@ def inscribed_polygon(c: int, beta: float, radius: float = 1.0) -> dict:
             "area": area, "area_over_vg": area / (np.pi * radius**2)}
 
 
-def cell_volume_ratio(c: int, beta: float) -> float:
-    """Model v_c / v_g for order c and aspect ratio beta (Fig. 9 dashed lines)."""
-    return float(inscribed_polygon(c, beta)["area_over_vg"])
+def cell_volume_ratio(c: int, beta: float, side: float = 2.0) -> float:
+    """Model v_c / v_g for order c, aspect ratio beta and polygon side ``side`` R (Fig. 9 lines)."""
+    return float(inscribed_polygon(c, beta, side=side)["area_over_vg"])
 
 
-def model_curves(orders, betas) -> dict:
-    """Fig. 9 lines: {"c": (C,), "beta": (B,), "v_over_vg": (B, C)} for the given orders/betas."""
+def model_curves(orders, betas, side: float = 2.0) -> dict:
+    """Fig. 9 lines: {"c": (C,), "beta": (B,), "side" (units of R), "v_over_vg": (B, C)} for the
+    given orders, aspect ratios and polygon side."""
     orders = np.asarray(orders, dtype=int)
     betas = np.asarray(betas, dtype=float)
-    out = np.array([[cell_volume_ratio(int(c), float(b)) for c in orders] for b in betas])
-    return {"c": orders, "beta": betas, "v_over_vg": out}
+    scale = _side_scale(side)
+    out = np.array([[cell_volume_ratio(int(c), float(b)) for c in orders] for b in betas]) * scale
+    return {"c": orders, "beta": betas, "side": float(side), "v_over_vg": out}

@@ -1,5 +1,5 @@
 """The cells of a run: every recorded load step's equilibrated snapshot through
-:func:`~taichi_dem.analysis.cells.find_cells` and
+:func:`~taichi_dem.analysis.cells.find_cells`, the vertex ellipses and
 :func:`~taichi_dem.analysis.stats.cell_statistics`, kept as
 :class:`~taichi_dem.analysis.results.LoadStepCells` in the companion file ``RUN.cells.h5``
 (:mod:`taichi_dem.storage.cellfile`). A run still in progress gives the steps recorded so far.
@@ -40,7 +40,8 @@ def analyse_run(run_path: str | os.PathLike) -> tuple[float, list[LoadStepCells]
             res = find_cells(snap.state.position, snap.state.box, snap.contacts.pairs, radius=radius)
             row = {"load_step": int(rows["index"][i]), "snapshot": int(rows["snapshot"][i]),
                    **{k: float(rows[k][i]) for k in ROW_COLUMNS}}
-            out.append(LoadStepCells.from_cells(row, res))
+            out.append(LoadStepCells.from_cells(row, res, snap.state.position, snap.state.box,
+                                                snap.contacts.branch))
     return radius, out
 
 

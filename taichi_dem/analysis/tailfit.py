@@ -54,7 +54,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import integrate, optimize
 
-__all__ = ["PowerLawFit", "TailFit", "fit_power_law", "tail_fit", "volume_over_bond", "ALTERNATIVES"]
+__all__ = ["PowerLawFit", "TailFit", "fit_power_law", "tail_fit", "mean_bond_length", "volume_over_bond",
+           "ALTERNATIVES"]
 
 ALTERNATIVES = ("exponential", "lognormal", "truncated_power_law")
 _N_PARAMETERS = {"exponential": 1, "lognormal": 2, "truncated_power_law": 2}
@@ -402,6 +403,21 @@ def tail_fit(x, xmin: float | None = None, min_tail: int = 50, max_candidates: i
                    preferred=preferred)
 
 
+def mean_bond_length(branch) -> float:
+    """Mean contact branch length l = mean |branch| (m) of a snapshot, i.e. 2R minus the mean
+    overlap: the bond the tail normalisation and the elliptical-polygon model of Fig. 9 use.
+
+    branch: (M, 2) contact branch vectors in m, M >= 1. Raises ValueError for bad shapes, no
+    contacts or l <= 0."""
+    d = np.asarray(branch, dtype=np.float64)
+    if d.ndim != 2 or d.shape[1] != 2 or d.shape[0] == 0:
+        raise ValueError(f"branch: shape {d.shape}; expected (M, 2) contact branch vectors in m, M >= 1")
+    length = float(np.mean(np.hypot(d[:, 0], d[:, 1])))
+    if not (np.isfinite(length) and length > 0):
+        raise ValueError(f"branch: mean length {length!r} m; must be finite and > 0")
+    return length
+
+
 def volume_over_bond(area, branch) -> np.ndarray:
     """Cell volumes normalised by the snapshot's bond disc, v_c / (pi (l/2)^2) (dimensionless).
 
@@ -411,12 +427,6 @@ def volume_over_bond(area, branch) -> np.ndarray:
     stays at the same cell order. Raises ValueError for bad shapes, no contacts or l <= 0.
     """
     a = np.asarray(area, dtype=np.float64)
-    d = np.asarray(branch, dtype=np.float64)
     if a.ndim != 1:
         raise ValueError(f"area: shape {a.shape}; expected (F,) cell areas in m^2")
-    if d.ndim != 2 or d.shape[1] != 2 or d.shape[0] == 0:
-        raise ValueError(f"branch: shape {d.shape}; expected (M, 2) contact branch vectors in m, M >= 1")
-    length = float(np.mean(np.hypot(d[:, 0], d[:, 1])))
-    if not (np.isfinite(length) and length > 0):
-        raise ValueError(f"branch: mean length {length!r} m; must be finite and > 0")
-    return a / (np.pi * (0.5 * length) ** 2)
+    return a / (np.pi * (0.5 * mean_bond_length(branch)) ** 2)

@@ -4,10 +4,12 @@ Several run files are the friction cases (labelled by mu, the ``mu`` column of t
 table). Figures 2 and 4 need only the load-step table (:meth:`RunReader.load_steps`); the cell
 figures (5-12) need the companion cells file (``taichi-dem cells RUN.h5``), read as one
 :class:`~taichi_dem.analysis.results.LoadStepCells` per load step. Every statistic drawn is the
-one of :mod:`taichi_dem.analysis.stats` (distributions, per-step means), of
-:mod:`taichi_dem.analysis.cells` (cell polygons, shapes, eq. 2) or of
-:mod:`taichi_dem.analysis.ellipse_model` (Fig. 9 lines). A run still in progress gives the
-figures of the load steps done so far.
+one of :mod:`taichi_dem.analysis.stats` (distributions, per-step means, the tail fits of
+:mod:`taichi_dem.analysis.tailfit` kept in the cells file), of :mod:`taichi_dem.analysis.cells`
+(cell polygons, shapes, eq. 2), of :mod:`taichi_dem.analysis.shape` (vertex ellipses) or of
+:mod:`taichi_dem.analysis.ellipse_model` (Fig. 9 lines). Each figure of cell shapes says in its
+title which estimator it draws: the area second-moment tensor or the vertex ellipse. A run still
+in progress gives the figures of the load steps done so far.
 
 Entry point: :func:`make_figures` (``viz/make_figures.py RUN.h5 [RUN2.h5 ...] --out DIR``).
 """
@@ -25,7 +27,9 @@ import numpy as np
 from taichi_dem.analysis.cells import cell_polygons, mean_order_of_z, polygon_shape
 from taichi_dem.analysis.ellipse_model import model_curves
 from taichi_dem.analysis.results import LoadStepCells, read_cells
-from taichi_dem.analysis.stats import aspect_distribution, order_distribution, volume_distribution
+from taichi_dem.analysis.shape import vertex_ellipses
+from taichi_dem.analysis.stats import (ESTIMATORS, aspect_distribution, order_distribution,
+                                       volume_distribution)
 from taichi_dem.pictures.render import render_snapshot, write_png
 from taichi_dem.storage.durable import atomic_write
 from taichi_dem.storage.reader import RunReader
@@ -34,8 +38,9 @@ from taichi_dem.storage.snapshot import Snapshot
 __all__ = ["RunData", "load_run", "make_figures", "FIGURES", "STEP_COLUMNS"]
 
 # the load-step table columns the figures and the report read
-STEP_COLUMNS = ("index", "p_ext", "P_star", "p", "e", "z", "z_without_rattlers", "equilibrated",
-                "steps", "wall_s", "mu")
+STEP_COLUMNS = ("index", "p_ext", "P_star", "p", "e", "e_union", "z", "z_without_rattlers",
+                "equilibrated", "static", "steps", "wall_s", "mu")
+ESTIMATOR_WORDS = {"area_tensor": "area second-moment tensor", "vertex_ellipse": "vertex ellipse"}
 
 
 def _mpl():
@@ -146,11 +151,13 @@ def _need_cells(runs: Sequence[RunData]) -> list[RunData]:
 def fig2_e_logp(runs, out_dir, pdf=True):
     plt = _mpl()
     fig, ax = plt.subplots(figsize=(5, 4))
-    for r in runs:
-        ax.semilogx(r.steps["p"], r.steps["e"], "o-", label=r.label)
+    for k, r in enumerate(runs):
+        ax.semilogx(r.steps["p"], r.steps["e"], "o-", color=f"C{k}", label=f"{r.label}, e")
+        ax.semilogx(r.steps["p"], r.steps["e_union"], "s--", color=f"C{k}", mfc="none",
+                    label=f"{r.label}, e_union")
     ax.set_xlabel("pressure p (N/m)")
-    ax.set_ylabel("void ratio e")
-    ax.set_title("Fig. 2: e – log p")
+    ax.set_ylabel("void ratio")
+    ax.set_title("Fig. 2: e – log p (e: overlaps counted twice, e_union: once)", fontsize=9)
     ax.legend()
     return _save(fig, out_dir, "fig02_e_logp", pdf)
 
@@ -194,15 +201,16 @@ def fig5_c_z(runs, out_dir, pdf=True):
 def _step_curves(runs, steps, curve, plot: str):
     """Figure with one curve per chosen load step of the first run with cells: ``curve(st)`` ->
     (x, y), nothing drawn where x is empty; ``plot`` names the Axes method (plot, semilogy, ...).
-    Returns (that run, fig, ax)."""
+    Returns (that run, fig, ax, [(step, its line) drawn])."""
     plt = _mpl()
     r = _need_cells(runs)[0]
     fig, ax = plt.subplots(figsize=(5, 4))
+    drawn = []
     for st in _per_step(r, steps):
         x, y = curve(st)
         if len(x):
-            getattr(ax, plot)(x, y, "o-", ms=3, label=f"step {st.load_step + 1}")
-    return r, fig, ax
+            drawn.append((st, getattr(ax, plot)(x, y, "o-", ms=3, label=f"step {st.load_step + 1}")[0]))
+    return r, fig, ax, drawn
 
 
 def _finish(fig, ax, out_dir, name, pdf, xlabel, ylabel, title, legend_size=8) -> list[str]:
@@ -218,27 +226,41 @@ def fig7_pc(runs, out_dir, pdf=True, steps=None):
         pc = order_distribution(st.order)
         return pc["c"], pc["P"]
 
-    r, fig, ax = _step_curves(runs, steps, curve, "semilogy")
+    r, fig, ax, _ = _step_curves(runs, steps, curve, "semilogy")
     return _finish(fig, ax, out_dir, "fig07_pc", pdf, "cell order c", "P(c)",
                    f"Fig. 7: P(c), {r.label}")
 
 
 def fig8_pv(runs, out_dir, pdf=True, steps=None):
+    """P(v_c/v_g) per chosen step with its CSN power-law fit (cells file ``tail``): the density
+    (n_tail/n) (alpha - 1)/x_min (x/x_min)^-alpha from x_min on, in the step's colour."""
     def curve(st):
         pv = volume_distribution(st.area_over_vg)
         m = pv["count"] > 0
         return pv["centers"][m], pv["density"][m]
 
-    r, fig, ax = _step_curves(runs, steps, curve, "loglog")
+    r, fig, ax, drawn = _step_curves(runs, steps, curve, "loglog")
+    for st, line in drawn:
+        t = st.tail
+        if np.isfinite(t["alpha"]):
+            v = st.area_over_vg
+            xx = np.logspace(np.log10(t["xmin"]), np.log10(v.max()), 20)
+            dens = t["n_tail"] / t["n"] * (t["alpha"] - 1) / t["xmin"] * (xx / t["xmin"]) ** -t["alpha"]
+            ax.loglog(xx, dens, "-", lw=2.5, alpha=0.35, color=line.get_color(),
+                      label=f"fit, α = {t['alpha']:.2f} ± {t['alpha_err']:.2f} ({t['preferred'].replace('_', ' ')})")
     xl = ax.get_xlim()
     if np.all(np.isfinite(xl)) and xl[0] > 0:
         xx = np.logspace(np.log10(max(xl[0], 1)), np.log10(xl[1]), 10)
         ax.loglog(xx, 0.5 * xx ** -2.0, "k--", lw=1, label="slope −2")
     return _finish(fig, ax, out_dir, "fig08_pv", pdf, "normalised cell volume v_c / v_g",
-                   "P(v_c / v_g)", f"Fig. 8: P(v_c/v_g), {r.label}")
+                   "P(v_c / v_g)", f"Fig. 8: P(v_c/v_g), {r.label}; CSN power-law fits from x_min",
+                   legend_size=6)
 
 
 def fig9_c_v(runs, out_dir, pdf=True, betas=(1.0, 0.75, 0.5, 0.3)):
+    """c vs v_c/v_g with the elliptical-polygon model of sides 2R (dashed) and of sides the mean
+    bond length 2R - mean overlap of the last step with cells (dotted; cells file
+    ``bond_length_mean``)."""
     plt = _mpl()
     r = _need_cells(runs)[0]
     fig, ax = plt.subplots(figsize=(5, 4))
@@ -249,15 +271,23 @@ def fig9_c_v(runs, out_dir, pdf=True, betas=(1.0, 0.75, 0.5, 0.3)):
             cmax = max(cmax, int(st.order.max()))
     grid = np.array([3, 4, 5, 6, 7, 8, 10, 12, 14, 17, 20, 25, 30, 40, 50, 65, 80, 100])
     cs = grid[grid <= max(cmax, 4)]      # the model is solved per (c, beta): keep it sparse
-    model = model_curves(cs, betas)
-    for beta, y in zip(model["beta"], model["v_over_vg"]):
-        ax.plot(cs, y, "k--", lw=1, alpha=0.3 + 0.7 * beta)
-        ax.annotate(f"β={beta:g}", (cs[-1], y[-1]), fontsize=7)
+    last = r.cells[-1]
+    bond = last.bond_length_mean / r.radius
+    for side, style, what in ((2.0, "--", "sides 2R"),
+                              (bond, ":", f"sides l̄ = {bond / 2:.3f}·2R (step {last.load_step + 1})")):
+        if not np.isfinite(side):
+            continue
+        model = model_curves(cs, betas, side=side)
+        for i, (beta, y) in enumerate(zip(model["beta"], model["v_over_vg"])):
+            ax.plot(cs, y, "k" + style, lw=1, alpha=0.3 + 0.7 * beta,
+                    label=f"elliptical polygons, {what}" if i == 0 else None)
+            if side == 2.0:
+                ax.annotate(f"β={beta:g}", (cs[-1], y[-1]), fontsize=7)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("cell order c")
     ax.set_ylabel("normalised cell volume v_c / v_g")
-    ax.set_title(f"Fig. 9: c vs v_c/v_g, {r.label}; dashed: elliptical polygons")
+    ax.set_title(f"Fig. 9: c vs v_c/v_g, {r.label}; lines: elliptical polygons", fontsize=9)
     ax.legend(fontsize=7, markerscale=4)
     return _save(fig, out_dir, "fig09_c_v", pdf)
 
@@ -267,27 +297,48 @@ def fig11_pba(runs, out_dir, pdf=True, steps=None):
         pa = aspect_distribution(st.aspect_ratio)
         return (pa["centers"], pa["density"]) if st.n_cells else ((), ())
 
-    r, fig, ax = _step_curves(runs, steps, curve, "plot")
+    r, fig, ax, _ = _step_curves(runs, steps, curve, "plot")
     return _finish(fig, ax, out_dir, "fig11_pba", pdf, "cell aspect ratio b/a", "P(b/a)",
-                   f"Fig. 11: P(b/a), {r.label}")
+                   f"Fig. 11: P(b/a), {r.label} ({ESTIMATOR_WORDS['area_tensor']})")
 
 
 def fig12_ba_p(runs, out_dir, pdf=True):
+    """(a) <b/a> over all cells and over c >= 5, both estimators; (b), (c) <b/a> per order class
+    (cells file ``ba_by_order``) for the area tensor and the vertex ellipse. Runs by marker and
+    line style, order classes by colour."""
     plt = _mpl()
     runs = _need_cells(runs)
-    fig, ax = plt.subplots(figsize=(5, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    styles = [("o", "-"), ("s", "--"), ("^", ":"), ("v", "-.")]
     # all cells, and cells of order c >= 5 only: triangles (most cells in a cohesive packing)
     # are nearly equilateral whatever the load, so they dominate and mask the trend of the rest
+    ax = axes[0]
     for k, r in enumerate(runs):
         p = [st.p for st in r.cells]
-        ax.semilogx(p, [st.aspect_ratio_mean for st in r.cells], "o-", color=f"C{k}",
-                    label=f"{r.label}, all cells")
-        ax.semilogx(p, [st.aspect_ratio_mean_c5 for st in r.cells], "s--", color=f"C{k}",
-                    label=f"{r.label}, c ≥ 5")
+        for j, (est, pre) in enumerate((("area_tensor", ""), ("vertex_ellipse", "ellipse_"))):
+            mk, ls = styles[j]
+            for sub, face in (("", None), ("_c5", "none")):
+                ax.semilogx(p, [getattr(st, f"{pre}aspect_ratio_mean{sub}") for st in r.cells],
+                            marker=mk, ls=ls, color=f"C{k}", mfc=face,
+                            label=f"{r.label}, {ESTIMATOR_WORDS[est]}, {'c ≥ 5' if sub else 'all'}")
     ax.set_xlabel("pressure p (N/m)")
     ax.set_ylabel("mean cell aspect ratio ⟨b/a⟩")
-    ax.set_title("Fig. 12: ⟨b/a⟩ versus p (cells holding a floating cluster excluded)")
-    ax.legend()
+    ax.set_title("(a) all cells (filled) and c ≥ 5 (open)", fontsize=9)
+    ax.legend(fontsize=6)
+    for ax, est in zip(axes[1:], ESTIMATORS):
+        for k, r in enumerate(runs):
+            mk, ls = styles[k % len(styles)]
+            labels = list(r.cells[0].ba_by_order)
+            p = [st.p for st in r.cells]
+            for j, label in enumerate(labels):
+                ax.semilogx(p, [st.ba_by_order[label][est] for st in r.cells], marker=mk, ls=ls,
+                            color=f"C{j}", label=f"c = {label}" + (f", {r.label}" if len(runs) > 1 else ""))
+        ax.set_xlabel("pressure p (N/m)")
+        ax.set_ylabel("⟨b/a⟩ at fixed order")
+        ax.set_title(f"({'bc'[ESTIMATORS.index(est)]}) per order class, {ESTIMATOR_WORDS[est]}",
+                     fontsize=9)
+        ax.legend(fontsize=6, ncol=2)
+    fig.suptitle("Fig. 12: ⟨b/a⟩ versus p (cells holding a floating cluster excluded)")
     return _save(fig, out_dir, "fig12_ba_p", pdf)
 
 
@@ -350,7 +401,8 @@ def fig6_cells(runs, out_dir, pdf=True, steps=None, color_by="order", window=Non
 
 
 def fig10_ellipses(runs, out_dir, pdf=True, orders=(4, 6, 8, 12, 20, 40)):
-    """A few actual cells (last step with cells) with their second-moment ellipses."""
+    """A few actual cells (last step with cells) with both ellipses: the one with the same area
+    second-moment tensor (red dashed) and the vertex ellipse (blue dotted)."""
     plt = _mpl()
     from matplotlib.patches import Ellipse, Polygon
     r = _need_cells(runs)[0]
@@ -375,7 +427,11 @@ def fig10_ellipses(runs, out_dir, pdf=True, orders=(4, 6, 8, 12, 20, 40)):
         ax.add_patch(Polygon(p, closed=True, fc="0.85", ec="k", lw=1))
         ax.plot(p[:, 0], p[:, 1], "k.", ms=4)
         ax.add_patch(Ellipse(shape["centroid"], 2 * a, 2 * b, angle=np.degrees(shape["orientation"]),
-                             fc="none", ec="r", ls="--", lw=1.2))
+                             fc="none", ec="r", ls="--", lw=1.2, gid="area_tensor"))
+        ve = vertex_ellipses(p, [0, len(p)])
+        ax.add_patch(Ellipse(ve.centre[0], 2 * ve.a[0], 2 * ve.b[0],
+                             angle=np.degrees(ve.orientation[0]), fc="none", ec="b", ls=":",
+                             lw=1.2, gid="vertex_ellipse"))
         lo, hi = p.min(axis=0), p.max(axis=0)
         m = 0.15 * (hi - lo).max() + r.radius
         ax.set_xlim(lo[0] - m, hi[0] + m)
@@ -383,9 +439,10 @@ def fig10_ellipses(runs, out_dir, pdf=True, orders=(4, 6, 8, 12, 20, 40)):
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
-        ax.set_title(f"c = {int(st.order[k])}, b/a = {st.aspect_ratio[k]:.2f}", fontsize=9)
+        ax.set_title(f"c = {int(st.order[k])}, b/a = {st.aspect_ratio[k]:.2f} (tensor), "
+                     f"{st.ellipse_aspect_ratio[k]:.2f} (vertices)", fontsize=7)
     fig.suptitle(f"Fig. 10: cells and their ellipses (step {st.load_step + 1}, {r.label}; dashed "
-                 "red: ellipse with the same second-moment tensor)", fontsize=9)
+                 "red: same area second-moment tensor; dotted blue: vertex ellipse)", fontsize=9)
     return _save(fig, out_dir, "fig10_ellipses", pdf)
 
 

@@ -1,8 +1,9 @@
 """``taichi-dem report RUN.h5 [RUN2.h5 ...] --out REPORT.html``: one self-contained HTML page.
 
 Contents: run metadata (config TOML, schema/package version, wall time, steps/s), a per-step
-table for each run (p, P*, e, z̄, c̄, ⟨b/a⟩ and the power-law vs exponential fit of
-P(v_c/v_g), the one of :func:`taichi_dem.analysis.stats.cell_statistics`), and every figure of
+table for each run (p, P*, e, e_union, z̄, the static check, c̄, ⟨b/a⟩ by both shape
+estimators and the Clauset-Shalizi-Newman tail fit of P(v_c/v_g), the one of
+:func:`taichi_dem.analysis.stats.cell_statistics`), and every figure of
 :mod:`taichi_dem.pictures.figures` embedded as base64 PNG.  Cell columns and figures need the
 cells companion file (``taichi-dem cells RUN.h5``); without it the page says so and shows the
 rest.  The page is written through :func:`taichi_dem.storage.durable.atomic_write`.
@@ -22,7 +23,7 @@ import numpy as np
 
 from taichi_dem import __version__
 from taichi_dem.analysis.cells import mean_order_of_z
-from taichi_dem.analysis.stats import TAIL_XMIN
+from taichi_dem.analysis.tailfit import ALTERNATIVES
 from taichi_dem.pictures.figures import FIGURES, RunData, load_run, make_figures
 from taichi_dem.storage.durable import atomic_write
 
@@ -53,23 +54,27 @@ def _fmt(v, nd=4) -> str:
 def step_table(run: RunData) -> tuple[list[str], list[list]]:
     """Header and rows of the per-step table of one run (cell columns empty for the load steps
     without cells)."""
-    head = ["step", "p_ext (N/m)", "p (N/m)", "P*", "e", "z̄ (all)", "z̄ (no rattlers)",
-            "equilibrated", "c̄", "2z̄/(z̄−2)", "⟨b/a⟩", "cells", "α (power law)",
-            "λ (exponential)", "LLR norm.", "preferred"]
+    head = ["step", "p_ext (N/m)", "p (N/m)", "P*", "e", "e_union", "z̄ (all)", "z̄ (no rattlers)",
+            "equilibrated", "static", "c̄", "2z̄/(z̄−2)", "⟨b/a⟩", "⟨b/a⟩ vertex ellipse",
+            "cells", "x_min", "α (power law)", "± α", "p_gof",
+            *(f"R norm. vs {a.replace('_', ' ')}" for a in ALTERNATIVES), "preferred"]
     s = run.steps
     cells = {st.load_step: st for st in run.cells or []}
     rows = []
     for i in range(run.n_steps):
-        row = [int(s["index"][i]) + 1] + [s[c][i] for c in ("p_ext", "p", "P_star", "e", "z",
-                                                               "z_without_rattlers")]
+        row = [int(s["index"][i]) + 1] + [s[c][i] for c in ("p_ext", "p", "P_star", "e", "e_union",
+                                                               "z", "z_without_rattlers")]
         row.append("yes" if s["equilibrated"][i] else "no")
+        row.append({1: "yes", 0: "no"}.get(int(s["static"][i]), "–"))  # -1: no hold test
         st = cells.get(int(s["index"][i]))
         if st is None:
-            row += [None] * 8
+            row += [None] * (len(head) - len(row))
         else:
-            row += [st.c_mean, float(mean_order_of_z(st.z)), st.aspect_ratio_mean, st.n_cells,
-                    st.fit["alpha"], st.fit["lam"], st.fit["llr_normalized"],
-                    st.fit["preferred"].replace("_", " ")]
+            t = st.tail
+            row += [st.c_mean, float(mean_order_of_z(st.z)), st.aspect_ratio_mean,
+                    st.ellipse_aspect_ratio_mean, st.n_cells, t["xmin"], t["alpha"], t["alpha_err"],
+                    t["p_gof"], *(t[f"lr_{a}_norm"] for a in ALTERNATIVES),
+                    t["preferred"].replace("_", " ")]
         rows.append(row)
     return head, rows
 
@@ -131,12 +136,19 @@ def build_report(paths: list[str], out: str, log=print) -> str:
                 parts.append(f"<p class='warn'>{html.escape(r.cells_error or 'no cells')}</p>")
             parts.append("<h3>Per load step</h3>")
             parts.append(_html_table(*step_table(r)))
-        parts.append("<p>Fits of P(v<sub>c</sub>/v<sub>g</sub>) on the tail v<sub>c</sub>/v<sub>g"
-                     f"</sub> ≥ {TAIL_XMIN:g} (cells holding a floating cluster excluded): "
-                     "maximum-likelihood power law (α) and shifted exponential (λ), Vuong's "
-                     "normalised log-likelihood ratio (&gt; 0 favours the power law); "
-                     "'preferred' names the model where the test's p-value is below 0.1, "
-                     "else 'undecided'.</p>")
+        parts.append("<p>e counts each overlap lens twice (the paper's definition), e_union "
+                     "once (exact union area of the discs). static: the hold test after the "
+                     "load step (servo off, box fixed) kept pressure, z̄ and the largest "
+                     "displacement within the loading.hold_*_tol tolerances (– : no hold "
+                     "test). ⟨b/a⟩: area second-moment tensor; vertex ellipse: the ellipse "
+                     "through the cell's vertices. Tail of P(v<sub>c</sub>/v<sub>g</sub>) by "
+                     "Clauset–Shalizi–Newman (cells holding a floating cluster excluded): "
+                     "x<sub>min</sub> minimising the KS distance, maximum-likelihood α ± its "
+                     "standard error, bootstrap goodness of fit p_gof (the power law is ruled "
+                     "out below 0.1), normalised log-likelihood ratios R/(s√n) against each "
+                     "alternative (&gt; 0 favours the power law); 'preferred' is the "
+                     "alternative a test favours at p &lt; 0.1, else 'none' if p_gof &lt; 0.1, "
+                     "else 'power law' (analysis/tailfit.py).</p>")
         parts.append("<h2>Figures</h2>")
         for name in FIGURES:
             for p in figs.get(name, []):

@@ -1,12 +1,13 @@
 """Cells companion file ``RUN.cells.h5``: the file format only (what is in it is computed by
 :mod:`taichi_dem.analysis.run_cells`).
 
-Layout (schema "taichi-dem-cells", version 1):
+Layout (schema "taichi-dem-cells", version 2; version 1 had one fixed-x_min tail fit ``fit_*`` and
+no vertex ellipses, order classes or bond-normalised tail):
 
 * root attributes: ``schema``, ``version``, ``source`` (run file path), ``radius`` (m),
   ``n_load_steps`` (steps analysed: the ones recorded so far, so a run in progress works);
 * ``steps/step_NNNN`` (one group per analysed load step, NNNN = its position in the file): one
-  dataset per per-cell array and one attribute per scalar of that step;
+  dataset per array of that step (per cell, or per order class) and one attribute per scalar;
 * ``summary/<name>`` (S,) datasets: every scalar, one row per analysed load step.
 
 Scalars are Python or numpy ints, floats, bools or strings; every step has the same scalar names.
@@ -28,7 +29,7 @@ from taichi_dem.storage.durable import atomic_write
 __all__ = ["MissingDataError", "cells_path", "write_cells_file", "load_cells", "SCHEMA", "VERSION"]
 
 SCHEMA = "taichi-dem-cells"
-VERSION = 1
+VERSION = 2
 _SCALAR_TYPES = (int, float, bool, str, np.integer, np.floating, np.bool_)
 
 
