@@ -16,6 +16,7 @@ half-step velocities), so the numpy stress from the snapshot alone (where DLVO i
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -35,7 +36,7 @@ from taichi_dem.protocol.hold import HoldCriteria, hold_test
 from taichi_dem.protocol.program import pressure_program
 from taichi_dem.engine.model import build_model
 from taichi_dem.protocol.oedometer import Oedometer
-from taichi_dem.protocol.table import LOAD_STEP_COLUMNS
+from taichi_dem.protocol.table import LOAD_STEP_COLUMNS, summary_json
 from taichi_dem.storage.reader import RunReader
 
 HERE = Path(__file__).parent
@@ -448,6 +449,15 @@ def test_hold_test_leaves_the_trajectory_unchanged(scenes, reference, tmp_path):
             assert (sa.step, sa.kind) == (sb.step, sb.kind)
             for f in ("position", "velocity", "angular_velocity", "box", "history_displacement"):
                 assert np.array_equal(getattr(sa.state, f), getattr(sb.state, f)), (j, f)
+    # summary --json: the names scripts rely on; static true, or null without a hold test
+    names = {"e_union", "unbalanced_force_max", "unbalanced_force_mean", "static", "hold_dp",
+             "hold_dz", "hold_max_displacement"}
+    for line in summary_json(ref):
+        d = json.loads(line)
+        assert names <= set(d) and d["static"] is True and all(d[k] is not None for k in names)
+    for line in summary_json(got):
+        d = json.loads(line)
+        assert d["static"] is None and d["hold_dp"] is None and d["e_union"] > d["e"]
     assert "no hold test (loading.hold_steps = 0)" in (tmp_path / "log.txt").read_text()
     assert "hold test over" in (reference("cohesive") / "log.txt").read_text()
 

@@ -78,7 +78,9 @@ def test_cell_statistics_tail_fits_are_tailfit_on_the_two_normalisations():
     assert st["tail"] == tail_fit(res.area_over_vg[keep], n_boot=20, seed=3).as_dict()
     l = np.mean(np.hypot(*branch.T))
     bond = tail_fit(res.area[keep] / (np.pi * (l / 2) ** 2), n_boot=20, seed=3).as_dict()
-    assert st["tail_bond"] == bond
+    assert set(st["tail_bond"]) == set(bond)
+    for k, v in bond.items():  # the refit of the bond-normalised volumes, to rounding
+        assert st["tail_bond"][k] == (v if isinstance(v, (str, int)) else pytest.approx(v, rel=1e-7)), k
     assert np.isfinite(st["tail"]["alpha"]) and st["tail"]["n_boot"] == 20
     # a scale change of x leaves alpha, the KS distance and the tests unchanged, x_min scales
     assert st["tail_bond"]["alpha"] == pytest.approx(st["tail"]["alpha"], rel=1e-9)

@@ -167,11 +167,32 @@ def test_too_few_points_and_bad_input():
         T.fit_power_law(np.arange(1.0, 100.0), min_tail=1)
 
 
-def test_volume_over_bond():
-    area = np.array([1.0, 2.0, 4.0])
+def test_mean_bond_length():
     branch = np.array([[1.8, 0.0], [0.0, 2.0], [1.2, 1.6]])     # lengths 1.8, 2, 2: mean 29/15
-    np.testing.assert_allclose(T.volume_over_bond(area, branch), area / (np.pi * (29 / 30) ** 2), rtol=1e-15)
+    assert T.mean_bond_length(branch) == pytest.approx(29 / 15, rel=1e-15)
     with pytest.raises(ValueError, match="branch"):
-        T.volume_over_bond(area, np.zeros((0, 2)))
+        T.mean_bond_length(np.zeros((0, 2)))
     with pytest.raises(ValueError, match="branch"):
-        T.volume_over_bond(area, np.zeros((3, 2)))
+        T.mean_bond_length(np.zeros((3, 2)))
+
+
+@pytest.mark.parametrize("factor", [0.7, 1.3])
+def test_rescaled_fit_equals_the_fit_of_the_rescaled_sample(factor):
+    rng = np.random.default_rng(5)
+    x = np.concatenate([rng.uniform(0.5, 2.0, 400), _powerlaw(600, 2.2, 2.0, rng)])
+    got = T.tail_fit(x, n_boot=30, seed=2).rescaled(factor).as_dict()
+    want = T.tail_fit(factor * x, n_boot=30, seed=2).as_dict()
+    assert set(got) == set(want)
+    # an alternative at its power-law limit (R ~ 1e-12): R/s and its p-value are rounding noise
+    degenerate = [a for a in T.ALTERNATIVES if abs(want[f"lr_{a}"]) < 1e-6]
+    noise = {f"lr_{a}_norm" for a in degenerate} | {f"p_{a}" for a in degenerate}
+    for k, v in want.items():
+        if k in noise:
+            continue
+        if isinstance(v, str) or isinstance(v, int):
+            assert got[k] == v, k
+        else:
+            assert got[k] == pytest.approx(v, rel=1e-7, abs=1e-12), k
+    assert want["xmin"] == pytest.approx(factor * T.tail_fit(x, n_boot=0).xmin, rel=1e-12)
+    with pytest.raises(ValueError, match="factor"):
+        T.tail_fit(x, n_boot=0).rescaled(0.0)

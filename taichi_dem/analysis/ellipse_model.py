@@ -20,6 +20,8 @@ c cot(pi/c) / pi; c = 4 (vertices on the axes under this convention) gives
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -48,7 +50,13 @@ def _residual(u: np.ndarray, beta: float) -> np.ndarray:
     return np.concatenate([chord - 2.0, [delta.sum() - 2.0 * np.pi]])
 
 
-def _solve(c: int, beta: float, n_steps: int = 0) -> np.ndarray:
+def _solve(c: int, beta: float) -> np.ndarray:
+    """Unknowns (a, Delta) for R = 1 (a copy of the cached solution)."""
+    return np.array(_solve_cached(c, beta))
+
+
+@functools.lru_cache(maxsize=4096)  # Fig. 9 asks for the same (c, beta) for each side length
+def _solve_cached(c: int, beta: float, n_steps: int = 0) -> tuple:
     """Unknowns (a, Delta) for R = 1, continued from beta = 1 in ``n_steps`` steps."""
     if c < 3 or int(c) != c:
         raise ValueError(f"c: {c!r}; the cell order must be an integer >= 3")
@@ -64,7 +72,7 @@ def _solve(c: int, beta: float, n_steps: int = 0) -> np.ndarray:
     if np.max(np.abs(_residual(u, beta))) > 1e-9:
         raise ValueError(f"beta: {beta!r}; no equal-sided {c}-gon found in that ellipse (residual "
                          f"{np.max(np.abs(_residual(u, beta))):.2e})")
-    return u
+    return tuple(u.tolist())
 
 
 def inscribed_polygon(c: int, beta: float, radius: float = 1.0, side: float = 2.0) -> dict:

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from taichi_dem.analysis.shape import DEFAULT_ORDER_BINS, ba_by_order
-from taichi_dem.analysis.tailfit import mean_bond_length, tail_fit, volume_over_bond
+from taichi_dem.analysis.tailfit import mean_bond_length, tail_fit
 
 __all__ = ["order_distribution", "volume_distribution", "aspect_distribution", "mean_aspect_ratio",
            "order_volume_scatter", "ba_table", "cell_statistics", "ESTIMATORS"]
@@ -95,7 +95,7 @@ def cell_statistics(result, ellipse_aspect_ratio, branch, n_boot: int = 200, see
 
     ellipse_aspect_ratio: (F,) b/a of the vertex ellipse of each cell
     (:func:`taichi_dem.analysis.shape.cell_ellipses`); branch: (M, 2) contact branch vectors of the
-    snapshot, m. Cells enclosing a floating cluster are left out (their area includes the
+    snapshot, m (their mean length l is the bond of the second tail fit). Cells enclosing a floating cluster are left out (their area includes the
     cluster). Returns aspect_ratio_mean, aspect_ratio_mean_c5 (c >= 5; area tensor),
     ellipse_aspect_ratio_mean, ellipse_aspect_ratio_mean_c5 (vertex ellipse), v_over_vg_mean,
     bond_length_mean (m; nan without contacts), ba_by_order (:func:`ba_table`, both estimators),
@@ -109,15 +109,17 @@ def cell_statistics(result, ellipse_aspect_ratio, branch, n_boot: int = 200, see
               vertex_ellipse: np.asarray(ellipse_aspect_ratio, dtype=np.float64)[keep]}
     big = order >= 5
     v = result.area_over_vg[keep]
-    has_bonds = len(branch) > 0
-    v_bond = volume_over_bond(result.area[keep], branch) if has_bonds else np.zeros(0)
+    tail = tail_fit(v, n_boot=n_boot, seed=seed)
+    bond = mean_bond_length(branch) if len(branch) else math.nan
     out = {"aspect_ratio_mean": mean_aspect_ratio(ratios[area_tensor]),
            "aspect_ratio_mean_c5": mean_aspect_ratio(ratios[area_tensor][big]),
            "ellipse_aspect_ratio_mean": mean_aspect_ratio(ratios[vertex_ellipse]),
            "ellipse_aspect_ratio_mean_c5": mean_aspect_ratio(ratios[vertex_ellipse][big]),
            "v_over_vg_mean": float(v.mean()) if v.size else math.nan,
-           "bond_length_mean": mean_bond_length(branch) if has_bonds else math.nan,
+           "bond_length_mean": bond,
            "ba_by_order": ba_table(order, ratios),
-           "tail": tail_fit(v, n_boot=n_boot, seed=seed).as_dict(),
-           "tail_bond": tail_fit(v_bond, n_boot=n_boot, seed=seed).as_dict()}
+           "tail": tail.as_dict(),
+           # v_c / (pi (l/2)^2) = (v_c / v_g) (2R / l)^2: the same fit rescaled (TailFit.rescaled)
+           "tail_bond": (tail.rescaled((2.0 * result.radius / bond) ** 2) if len(branch)
+                         else tail_fit(np.zeros(0))).as_dict()}
     return out

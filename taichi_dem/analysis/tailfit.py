@@ -49,13 +49,12 @@ The overall reading ``TailFit.preferred`` (rule, in this order):
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from scipy import integrate, optimize
 
-__all__ = ["PowerLawFit", "TailFit", "fit_power_law", "tail_fit", "mean_bond_length", "volume_over_bond",
-           "ALTERNATIVES"]
+__all__ = ["PowerLawFit", "TailFit", "fit_power_law", "tail_fit", "mean_bond_length", "ALTERNATIVES"]
 
 ALTERNATIVES = ("exponential", "lognormal", "truncated_power_law")
 _N_PARAMETERS = {"exponential": 1, "lognormal": 2, "truncated_power_law": 2}
@@ -117,6 +116,22 @@ class TailFit:
     def as_dict(self) -> dict:
         """All fields as a dict of Python floats, ints and strings."""
         return asdict(self)
+
+    def rescaled(self, factor: float) -> TailFit:
+        """The fit of the sample ``factor`` * x, from this fit of x (factor > 0).
+
+        Every step of the analysis is scale-covariant: the x_min candidates are the same ranks,
+        the KS distances, alpha and its error, the likelihood ratios and their tests do not
+        change, and the bootstrap draws the same sets scaled (same seed), so p_gof does not
+        either; x_min and the cut-off scales follow: xmin * f, lam / f, mu + ln f. Equal to
+        refitting to rounding (tests/test_tailfit.py) at none of the cost (the bootstrap is
+        ~0.1 s per set at 8000 cells)."""
+        f = float(factor)
+        if not (math.isfinite(f) and f > 0):
+            raise ValueError(f"factor: {factor!r}; must be finite and > 0")
+        return replace(self, xmin=self.xmin * f, lam_exponential=self.lam_exponential / f,
+                       mu_lognormal=self.mu_lognormal + math.log(f),
+                       lam_truncated_power_law=self.lam_truncated_power_law / f)
 
 
 # ----------------------------------------------------------------------------- input
@@ -405,7 +420,9 @@ def tail_fit(x, xmin: float | None = None, min_tail: int = 50, max_candidates: i
 
 def mean_bond_length(branch) -> float:
     """Mean contact branch length l = mean |branch| (m) of a snapshot, i.e. 2R minus the mean
-    overlap: the bond the tail normalisation and the elliptical-polygon model of Fig. 9 use.
+    overlap: the bond of the bond-normalised cell volumes v_c / (pi (l/2)^2) (their tail is
+    :meth:`TailFit.rescaled` by (2R/l)^2) and of the elliptical-polygon model of Fig. 9. Unlike
+    v_g = pi R^2 it follows the bonds as they shorten under load.
 
     branch: (M, 2) contact branch vectors in m, M >= 1. Raises ValueError for bad shapes, no
     contacts or l <= 0."""
@@ -416,17 +433,3 @@ def mean_bond_length(branch) -> float:
     if not (np.isfinite(length) and length > 0):
         raise ValueError(f"branch: mean length {length!r} m; must be finite and > 0")
     return length
-
-
-def volume_over_bond(area, branch) -> np.ndarray:
-    """Cell volumes normalised by the snapshot's bond disc, v_c / (pi (l/2)^2) (dimensionless).
-
-    area: (F,) cell areas v_c in m^2. branch: (M, 2) contact branch vectors in m (the snapshot's
-    ``contact_branch``); l = mean |branch| is the mean contact branch length. Unlike v_g = pi R^2
-    this follows the bonds as they shorten under load (overlap), so a fixed threshold on the ratio
-    stays at the same cell order. Raises ValueError for bad shapes, no contacts or l <= 0.
-    """
-    a = np.asarray(area, dtype=np.float64)
-    if a.ndim != 1:
-        raise ValueError(f"area: shape {a.shape}; expected (F,) cell areas in m^2")
-    return a / (np.pi * (0.5 * mean_bond_length(branch)) ** 2)

@@ -12,6 +12,9 @@ title which estimator it draws: the area second-moment tensor or the vertex elli
 in progress gives the figures of the load steps done so far.
 
 Entry point: :func:`make_figures` (``viz/make_figures.py RUN.h5 [RUN2.h5 ...] --out DIR``).
+
+This module is a little over 500 lines: one function per figure of the paper (eleven), sharing
+the run loading and plotting helpers; splitting them would scatter those helpers.
 """
 
 from __future__ import annotations

@@ -106,6 +106,11 @@ class Oedometer:
                 self.resume_index = reader.n_snapshots - 1
                 table = reader.load_steps()
                 self.rows = [{k: v[i] for k, v in table.items()} for i in range(len(table["index"]))]
+        snap = self.resume_from
+        if snap is not None and snap.kind == "load_step" and len(self.rows) not in (
+                snap.load_step, snap.load_step + 1):  # its row, or the row is the one missing
+            raise ValueError(f"cannot resume {self.run_path}: its last snapshot closes load step "
+                             f"{snap.load_step}, but it has {len(self.rows)} load-step rows")
         self.cfg = cfg
         self.config_toml = config_toml or cfg.to_toml()
         self.mode = mode
@@ -151,9 +156,6 @@ class Oedometer:
             # if the run was killed before its row
             self.ctl = saved
             if snap.kind == "load_step":
-                if len(self.rows) not in (snap.load_step, snap.load_step + 1):
-                    raise ValueError(f"cannot resume {self.run_path}: its last snapshot closes load "
-                                     f"step {snap.load_step}, but it has {len(self.rows)} load-step rows")
                 if len(self.rows) == snap.load_step:
                     self.unrecorded = snap.load_step
                 else:
@@ -252,7 +254,7 @@ class Oedometer:
                 k = self.unrecorded
                 self.progress.event(f"load step {k + 1}: recording it from its snapshot (the run "
                                     "stopped before its row)")
-                equilibrated = self.ctl.calm >= ld.window  # the loop stops there exactly then
+                equilibrated = self.ctl.calm >= ld.window  # how the loop below decided it
                 self._log_load_step(k, self._record_from(k, self.program[k], equilibrated,
                                                          self.resume_index, self.resume_from),
                                     equilibrated)
