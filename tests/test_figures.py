@@ -89,7 +89,7 @@ def test_fig12_points_are_the_cells_files_ba_by_order(runs, tmp_path, drawn):
         for r in runs:
             cells = read_cells(r.path)
             for label in cells[0].ba_by_order:
-                line = _line(ax, f"c = {label}, {r.label}")
+                line = _line(ax, (f"c ≥ {label[2:]}" if label.startswith(">=") else f"c = {label}") + f", {r.label}")
                 np.testing.assert_array_equal(line.get_xdata(), [st.p for st in cells])
                 np.testing.assert_array_equal(line.get_ydata(), [st.ba_by_order[label][est] for st in cells])
     ax = fig.axes[0]

@@ -334,12 +334,16 @@ def fig12_ba_p(runs, out_dir, pdf=True):
             labels = list(r.cells[0].ba_by_order)
             p = [st.p for st in r.cells]
             for j, label in enumerate(labels):
-                ax.semilogx(p, [st.ba_by_order[label][est] for st in r.cells], marker=mk, ls=ls,
-                            color=f"C{j}", label=f"c = {label}" + (f", {r.label}" if len(runs) > 1 else ""))
+                mean = np.array([st.ba_by_order[label][est] for st in r.cells])
+                sem = np.array([st.ba_by_order[label][f"{est}_sem"] for st in r.cells])
+                name = f"c {label.replace('>=', '≥ ')}" if label.startswith(">=") else f"c = {label}"
+                ax.semilogx(p, mean, marker=mk, ls=ls, color=f"C{j}",
+                            label=name + (f", {r.label}" if len(runs) > 1 else ""))
+                ax.fill_between(p, mean - sem, mean + sem, color=f"C{j}", alpha=0.12, lw=0)
         ax.set_xlabel("pressure p (N/m)")
         ax.set_ylabel("⟨b/a⟩ at fixed order")
-        ax.set_title(f"({'bc'[ESTIMATORS.index(est)]}) per order class, {ESTIMATOR_WORDS[est]}",
-                     fontsize=9)
+        ax.set_title(f"({'bc'[ESTIMATORS.index(est)]}) per order class, {ESTIMATOR_WORDS[est]} "
+                     "(band: ± standard error)", fontsize=9)
         ax.legend(fontsize=6, ncol=2)
     fig.suptitle("Fig. 12: ⟨b/a⟩ versus p (cells holding a floating cluster excluded)")
     return _save(fig, out_dir, "fig12_ba_p", pdf)
