@@ -33,12 +33,19 @@ class Physics:
     permittivity: float = 80 * 8.85e-12  # epsilon of water, F/m
     debye_length: float = 0.304e-9  # 1/kappa, m (1 M NaCl)
     min_separation: float = 0.5e-9  # a_c, minimum separation, m
+    # how a_c enters eq. 1 (docs/physics.md §2): "shift" evaluates it at g = max(h, 0) + a_c,
+    # "cap" at g = max(h, a_c); same pull-off force F0, well depth 1.7e-20 vs 3.3e-20 J
+    min_separation_rule: str = "shift"
     dlvo_cutoff: float = 5.0e-9  # h_cut, surface gap beyond which DLVO is zero, m
     kn: float = 0.1  # normal contact stiffness, N/m
     ks: float = 0.1  # tangential contact stiffness, N/m
     cn: float = 1.0e-8  # normal dashpot, N s/m
     cs: float = 1.0e-8  # tangential dashpot, N s/m
     friction: float = 0.5  # mu, Coulomb friction coefficient, -
+    # normal force bounding friction, |f_t| <= mu max(f, 0) (docs/physics.md §2): "contact" = the
+    # contact spring-dashpot force (an unloaded adhesive contact holds mu F0), "net" = contact +
+    # DLVO force (no friction at zero net normal load)
+    friction_bound: str = "contact"
     mass_model: str = "disc"  # "disc" (thickness t) or "sphere" (radius R)
     thickness: float = 1.0  # t, disc thickness for mass_model = "disc", m
     mass_scaling: float = 1.0  # multiplies mass and moment of inertia, -
@@ -93,6 +100,13 @@ class Loading:
     rate_tol: float = 0.02  # |box strain rate| / rate cap, -
     window: int = 2000  # steps all criteria must hold
     max_steps: int = 1_000_000  # step budget per load step (compaction included in the first)
+    # hold test after each load step (docs/physics.md §4, where the defaults are measured):
+    # servo off, box fixed, hold_steps steps (0 = no hold test); static = 1 when all three
+    # changes are within their tolerances
+    hold_steps: int = 10_000  # steps of the hold test
+    hold_pressure_tol: float = 0.05  # allowed |p_after - p_before| / p_ext, -
+    hold_z_tol: float = 0.01  # allowed |z_after - z_before| (mean coordination, all discs), -
+    hold_displacement_tol: float = 1.0  # allowed largest disc displacement / R, -
 
 
 @dataclass(frozen=True)
@@ -165,7 +179,8 @@ _POSITIVE = {
     "physics": ["radius", "density", "permittivity", "debye_length", "thickness", "mass_scaling"],
     "numerics": ["dt_safety", "skin", "max_overlap"],
     "controller": ["gain", "max_inertial_number"],
-    "loading": ["pressure_tol", "kinetic_tol", "rate_tol"],
+    "loading": ["pressure_tol", "kinetic_tol", "rate_tol", "hold_pressure_tol", "hold_z_tol",
+                "hold_displacement_tol"],
 }
 _NON_NEGATIVE = {
     "physics": ["hamaker", "charge_density", "min_separation", "dlvo_cutoff", "kn", "ks", "cn",
@@ -175,6 +190,8 @@ _NON_NEGATIVE = {
 }
 _CHOICES = {
     ("physics", "mass_model"): ("disc", "sphere"),
+    ("physics", "min_separation_rule"): ("shift", "cap"),
+    ("physics", "friction_bound"): ("contact", "net"),
     ("numerics", "precision"): ("f64", "f32"),
     ("backend", "arch"): ("cpu", "cuda", "vulkan", "gpu"),
     ("backend", "kernel"): ("auto", "serial", "parallel"),
@@ -182,7 +199,7 @@ _CHOICES = {
 _MIN_INT = {
     ("system", "n"): 2, ("numerics", "pair_capacity"): 1, ("numerics", "sort_every"): 1,
     ("numerics", "chunk"): 1, ("numerics", "dlvo_table"): 0, ("controller", "interval"): 1, ("loading", "window"): 1,
-    ("loading", "max_steps"): 1, ("output", "snapshot_every"): 0, ("output", "frame_every"): 0,
+    ("loading", "max_steps"): 1, ("loading", "hold_steps"): 0, ("output", "snapshot_every"): 0, ("output", "frame_every"): 0,
     ("output", "frame_size"): 16, ("backend", "threads"): 1, ("system", "seed"): 0,
 }
 
