@@ -113,7 +113,9 @@ class Backend:
     threads: int = 1  # CPU threads
     # step kernel: "serial" runs many steps inside one kernel call with serial loops (no launch
     # or thread-pool cost per step), "parallel" launches one kernel per step with parallel loops,
-    # "auto" picks serial on the CPU below backend.PARALLEL_MIN_N discs (measured crossover)
+    # "persistent" (CPU only) runs many steps inside one call on a team of `threads` threads
+    # meeting at spin barriers (engine/persistent.py), "auto" picks the measured fastest
+    # (engine/backend.py step_kernel); all give bitwise the same results on the CPU
     kernel: str = "auto"
 
 
@@ -177,7 +179,7 @@ _CHOICES = {
     ("physics", "mass_model"): ("disc", "sphere"),
     ("numerics", "precision"): ("f64", "f32"),
     ("backend", "arch"): ("cpu", "cuda", "vulkan", "gpu"),
-    ("backend", "kernel"): ("auto", "serial", "parallel"),
+    ("backend", "kernel"): ("auto", "serial", "parallel", "persistent"),
 }
 _MIN_INT = {
     ("system", "n"): 2, ("numerics", "pair_capacity"): 1, ("numerics", "sort_every"): 1,
@@ -247,6 +249,9 @@ def _check_config(cfg: Config) -> None:
             raise ConfigError(f"[loading] {name} = {list(seq)!r}: every value must be > 0")
     if not ld.P_star and not ld.pressure:
         raise ConfigError("[loading] P_star = [] and pressure = []: give at least one load step")
+    if cfg.backend.kernel == "persistent" and cfg.backend.arch != "cpu":
+        raise ConfigError(f"[backend] kernel = 'persistent' with arch = {cfg.backend.arch!r}: the "
+                          "persistent kernel runs on the CPU only (arch = 'cpu')")
 
 
 def from_dict(data: dict[str, Any], source: str = "config") -> Config:

@@ -1,18 +1,26 @@
-"""Taichi initialisation, done explicitly (never at import).
+"""Taichi initialisation, done explicitly (never at import), and the step-kernel choice.
 
 ``init`` may be called again with the same settings (no-op) or with new ones (Taichi is reset,
-so every Simulation built before becomes invalid).
+so every Simulation built before becomes invalid). Asking for an arch this machine does not
+have is an error (:class:`ArchUnavailable`), not Taichi's silent fall-back to the CPU.
 """
 
 from __future__ import annotations
 
 import taichi as ti
+from taichi.lang import impl
 
 _current: tuple | None = None
 
 
+class ArchUnavailable(ValueError):
+    """backend.arch names a device this machine does not have."""
+
+
 def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: bool = False) -> None:
-    """Initialise Taichi: arch "cpu" | "cuda" | "vulkan" | "gpu", CPU thread count, f64 | f32."""
+    """Initialise Taichi: arch "cpu" | "cuda" | "vulkan" | "gpu" (any GPU backend), CPU thread
+    count, f64 | f32. Raises :class:`ArchUnavailable` (and leaves Taichi uninitialised) when
+    Taichi would run a GPU arch on the CPU because the device or driver is missing."""
     global _current
     key = (arch, threads, precision, debug)
     if _current == key:
@@ -27,7 +35,15 @@ def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: 
                   log_level=ti.WARN, offline_cache=True)
     if arch == "cpu":
         kwargs["cpu_max_num_threads"] = threads
+    _current = None
     ti.init(**kwargs)
+    used = impl.current_cfg().arch
+    if arch != "cpu" and used in (ti.x64, ti.arm64):
+        ti.reset()
+        raise ArchUnavailable(
+            f"backend.arch = {arch!r}: Taichi finds no {'GPU' if arch == 'gpu' else arch} device "
+            "or driver on this machine and would run on the CPU instead; use arch = 'cpu' (with "
+            "backend.threads) or a machine that has the device")
     _current = key
 
 
@@ -35,17 +51,23 @@ def init_from_config(cfg) -> None:
     init(cfg.backend.arch, cfg.backend.threads, cfg.numerics.precision)
 
 
-# Below this many discs the serial multi-step kernel beats the per-step parallel kernel on the
-# CPU whatever the thread count: each parallel loop costs ~50-150 us of thread-pool dispatch here
-# (README "Benchmark"; `taichi-dem bench --kernel parallel`).
-PARALLEL_MIN_N = 50_000
+# From this many discs the persistent kernel on 2 or more CPU threads beats the serial kernel on
+# one (README "Engine benchmark", `taichi-dem bench --kernel all --scaling`): below it the
+# barriers cost more than the second thread saves.
+PERSISTENT_MIN_N = 1000
 
 
-def serial_kernel(backend_cfg, n: int) -> bool:
-    """Whether a Simulation of n discs runs the serial multi-step kernel (config [backend])."""
+def step_kernel(backend_cfg, n: int) -> str:
+    """The step kernel of a Simulation of n discs (config [backend]): "serial" (many steps per
+    call, serial loops), "parallel" (one call per step, parallel loops) or "persistent" (many
+    steps per call on a team of threads, engine/persistent.py). ``auto``: the measured fastest."""
     if backend_cfg.kernel != "auto":
-        return backend_cfg.kernel == "serial"
-    return backend_cfg.arch == "cpu" and (backend_cfg.threads == 1 or n < PARALLEL_MIN_N)
+        return backend_cfg.kernel
+    if backend_cfg.arch != "cpu":
+        return "parallel"
+    if backend_cfg.threads == 1 or n < PERSISTENT_MIN_N:
+        return "serial"
+    return "persistent"
 
 
 # Taichi keys compiled template kernels by the identity of their object arguments (a weak

@@ -74,6 +74,7 @@ class PairBuffer:
         self.pair_i = ti.field(ti.i32, c)  # first disc (internal index)
         self.pair_j = ti.field(ti.i32, c)  # second disc, j > i
         self.xi = ti.field(fp, c)  # tangential spring stretch along t, m
+        self.xi_saved = ti.field(fp, c)  # xi at the start of a chunk (persistent kernel), m
         self.force = ti.Vector.field(2, fp, c)  # force on i, N
         self.torque = ti.field(fp, c)  # R f_t: torque on both discs, N m
         self.jlist = ti.field(ti.i32, c)  # pair ids grouped by their second disc

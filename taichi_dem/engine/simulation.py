@@ -46,7 +46,7 @@ import numpy as np
 import taichi as ti
 
 from taichi_dem.config import Config
-from taichi_dem.engine import backend
+from taichi_dem.engine import backend, persistent
 from taichi_dem.engine.controller import EquilibriumCriteria, servo_rate
 from taichi_dem.engine.forces import (dlvo_force, dlvo_force_tabulated, dlvo_table_np, normal_contact_force,
                      tangential_force)
@@ -109,7 +109,15 @@ class Simulation:
         if position.shape != (n, 2) or n < 2:
             raise ValueError(f"position has shape {position.shape}: need (N, 2) with N >= 2")
         self._check_box(np.asarray(box, dtype=np.float64))
-        self.serial = backend.serial_kernel(cfg.backend, n)  # the step loop runs inside one kernel
+        self._warn = warn
+        self.kernel = backend.step_kernel(cfg.backend, n)  # "serial", "parallel" or "persistent"
+        if self.kernel == "persistent":
+            problem = persistent.problem(cfg.backend.threads)
+            if problem is not None:
+                warn(f"warning: the persistent kernel cannot run here: {problem}; using the serial "
+                     "kernel (engine/persistent.py)")
+                self.kernel = "serial"
+        self.serial = self.kernel != "parallel"  # compile time: the other loops run serially
         self.fp = ti.f64 if cfg.numerics.precision == "f64" else ti.f32
         fp = self.fp
         self.dt = md.dt
@@ -134,6 +142,11 @@ class Simulation:
         self._good_rate = ti.Vector.field(2, fp, ())
         self._good_step = ti.field(ti.i64, ())
         self._good_time = ti.field(ti.f64, ())
+        if self.kernel == "persistent":  # the rest of the chunk start, for the fallback
+            self.team = persistent.Team(cfg.backend.threads)
+            self._good_f = ti.Vector.field(2, fp, n)
+            self._good_t = ti.field(fp, n)
+            self._good_calm = ti.field(ti.i32, ())
         self._tmp_v = ti.Vector.field(2, fp, n)
         self._tmp_s = ti.field(fp, n)
         self._tmp_i = ti.field(ti.i32, n)
@@ -359,7 +372,13 @@ class Simulation:
                 self._rebuild(sort=(self.nl.rebuilds % self.sort_every == 0))
             self._save_good()
             want = min(self.chunk, steps - done)
-            if self.serial:
+            if self.kernel == "persistent":
+                self._keep_chunk_start(self.nl.pb)
+                k = self._advance_persistent(self.nl.pb, want, int(stop_when_calm))
+                if self.team.aborted():
+                    self._leave_team()
+                    continue
+            elif self.kernel == "serial":
                 k = self._advance_serial(self.nl.pb, want, int(stop_when_calm))
             else:
                 k = 0
@@ -401,6 +420,48 @@ class Simulation:
         self._good_rate[None] = self.rate[None]
         self._good_step[None] = self._step[None]
         self._good_time[None] = self._time[None]
+
+    @ti.kernel
+    def _keep_chunk_start(self, pb: ti.template()):
+        """What the persistent kernel's fallback needs besides :meth:`_save_good`."""
+        ti.loop_config(serialize=True)
+        for i in range(self.n):
+            self._good_f[i] = self.force[i]
+            self._good_t[i] = self.torque[i]
+        ti.loop_config(serialize=True)
+        for k in range(self.nl.npairs[None]):
+            pb.xi_saved[k] = pb.xi[k]
+        self._good_calm[None] = self._calm[None]
+
+    @ti.kernel
+    def _restore_chunk_start(self, pb: ti.template()):
+        ti.loop_config(serialize=True)
+        for i in range(self.n):
+            self.position[i] = self._good_x[i]
+            self.velocity[i] = self._good_v[i]
+            self.omega[i] = self._good_w[i]
+            self.force[i] = self._good_f[i]
+            self.torque[i] = self._good_t[i]
+        ti.loop_config(serialize=True)
+        for k in range(self.nl.npairs[None]):
+            pb.xi[k] = pb.xi_saved[k]
+        self.box[None] = self._good_box[None]
+        self.rate[None] = self._good_rate[None]
+        self._step[None] = self._good_step[None]
+        self._time[None] = self._good_time[None]
+        self._calm[None] = self._good_calm[None]
+        self._stop[None] = 0
+        self._err[None] = 0
+        self.nl.update_threshold(self.box[None], self.rate[None])
+
+    def _leave_team(self):
+        """A team member's watchdog fired (engine/persistent.py): back to the chunk start, and
+        the serial kernel from now on (the same bits)."""
+        self._restore_chunk_start(self.nl.pb)
+        self.kernel = "serial"
+        self._warn(f"warning: a barrier of the persistent kernel timed out (a team member did not "
+                   f"run within {int(self.team.spin_limit[None])} spins); continuing from step "
+                   f"{self.step} with the serial kernel")
 
     def last_good_state(self) -> State:
         """The state saved at the start of the last chunk (original id order, no history)."""
@@ -450,14 +511,24 @@ class Simulation:
 
     # ------------------------------------------------------------------ step parts
     @ti.func
+    def _box_scaling(self):
+        """s = 1 + rate dt: this step's affine scaling of the box and the positions."""
+        return 1.0 + self.rate[None] * self.dt
+
+    @ti.func
     def _kick_drift_all(self):
         """Half kick, drift and the affine box scaling of this step (the box is updated here, so
         the pair loop sees the box the positions are in)."""
-        dt = self.dt
-        s = 1.0 + self.rate[None] * dt
+        s = self._box_scaling()
         L = self.box[None] * s
         self.box[None] = L
-        for i in range(self.n):
+        self._kick_drift(0, self.n, s, L)
+
+    @ti.func
+    def _kick_drift(self, lo, hi, s, L):
+        """Half kick and drift of discs lo .. hi - 1 with the box scaling s into the box L (m)."""
+        dt = self.dt
+        for i in range(lo, hi):
             v = self.velocity[i] + 0.5 * dt / self.model.mass * self.force[i]
             self.velocity[i] = v
             if ti.static(self.model.rotation):
@@ -562,14 +633,14 @@ class Simulation:
         self.torque[i] = T
 
     @ti.func
-    def _kick_check_all(self, pb: ti.template()):
-        """Gather, second half kick, NaN / speed guards, and the rebuild test: displacement since
-        the list build after the next drift."""
+    def _kick_check(self, pb: ti.template(), lo, hi):
+        """Gather, second half kick, NaN / speed guards, and the rebuild test (displacement since
+        the list build after the next drift) of discs lo .. hi - 1."""
         dt = self.dt
         L = self.box[None]
         scale = L / self.nl.box_ref[None]
         vmax2 = (0.05 * self.model.radius / dt) ** 2
-        for i in range(self.n):
+        for i in range(lo, hi):
             self._gather_one(pb, i)
             v = self.velocity[i] + 0.5 * dt / self.model.mass * self.force[i]
             self.velocity[i] = v
@@ -666,7 +737,7 @@ class Simulation:
         while done < max_steps:
             self._kick_drift_all()
             self._pair_forces_all(pb, self.dt)
-            self._kick_check_all(pb)
+            self._kick_check(pb, 0, self.n)
             self._end_of_step(pb, stop_calm)
             done += 1
             if self._stop[None] != 0:
@@ -674,10 +745,54 @@ class Simulation:
         return done
 
     @ti.kernel
+    def _advance_persistent(self, pb: ti.template(), max_steps: ti.i32, stop_calm: ti.i32) -> ti.i32:
+        """The serial kernel's steps on a team of threads (``engine/persistent.py``): member t
+        kicks, drifts and gathers its slice of the discs and computes its slice of the pair
+        blocks; the team's barrier separates the phases; member 0 updates the box and does the
+        end of step. Same expressions and sums as the serial kernel: the same bits."""
+        team = self.team
+        team.start()
+        ti.loop_config(parallelize=team.size)
+        for k in range(team.size * persistent.SLOT):  # one member per task
+            if k % persistent.SLOT == 0:
+                t = k // persistent.SLOT
+                d = team.share(t, self.n)
+                done = 0
+                r = 0  # barrier round
+                while done < max_steps:
+                    s = self._box_scaling()
+                    L = self.box[None] * s
+                    self._kick_drift(d[0], d[1], s, L)
+                    if team.sync(r) != 0:
+                        break
+                    if t == 0:  # nobody reads the box again before the next barrier
+                        self.box[None] = L
+                    rate = self.rate[None]
+                    b = team.share(t, (self.nl.npairs[None] + LANES - 1) // LANES)
+                    for blk in range(b[0], b[1]):
+                        self._pair_block(pb, blk * LANES, self.dt, L, rate)
+                    if team.sync(r + 1) != 0:
+                        break
+                    self._kick_check(pb, d[0], d[1])
+                    if team.sync(r + 2) != 0:
+                        break
+                    if t == 0:
+                        self._end_of_step(pb, stop_calm)
+                    if team.sync(r + 3) != 0:
+                        break
+                    r += 4
+                    done += 1
+                    if self._stop[None] != 0:
+                        break
+                if t == 0:
+                    team.done[None] = done
+        return team.done[None]
+
+    @ti.kernel
     def _step_parallel(self, pb: ti.template(), stop_calm: ti.i32) -> ti.i32:
         self._kick_drift_all()
         self._pair_forces_all(pb, self.dt)
-        self._kick_check_all(pb)
+        self._kick_check(pb, 0, self.n)
         self._end_of_step(pb, stop_calm)
         return self._stop[None]
 

@@ -1,0 +1,163 @@
+"""Persistent threads on the CPU: a team of T threads runs many steps inside one kernel call.
+
+Why: each parallel ``for`` of Taichi's CPU backend costs ~50-150 us of thread-pool dispatch on
+a small machine, and a step needs three of them: at N = 9000 (~300 us per step on one core) the
+parallel kernel on 2 threads is slower than the serial kernel on one. The persistent kernel
+(``Simulation._advance_persistent``) launches the pool once per chunk of steps; its members
+meet at a spin barrier between the phases of a step instead.
+
+How the team is formed (Taichi 1.7, CPU): the compiler pass ``make_cpu_multithreaded_range_for``
+rewrites every parallel range-for into ``cpu_max_num_threads`` tasks, task t running the
+iterations [t B, (t + 1) B) with B = max(ceil(range / threads), 512), and hands them to the
+runtime's pool of ``cpu_max_num_threads`` workers. A loop over ``range(T * SLOT)`` with
+SLOT = 512 and T = cpu_max_num_threads is therefore T tasks of exactly SLOT iterations; the first
+iteration of each (``k % SLOT == 0``) is team member t = k // SLOT and the others do nothing.
+Member t owns the t-th of T equal slices of the discs and of the pair blocks (:meth:`Team.share`).
+
+The barrier (:meth:`Team.sync`) counts arrivals on one atomic 64-bit counter; round r is complete
+when the counter reaches (r + 1) T, so the counter is its own generation number and the barrier
+can be reused without a reset. Every read in the spin loop is an atomic read-modify-write
+(sequentially consistent), which the compiler can neither hoist nor reorder.
+
+Deadlock and its guard. A barrier waits for all T members: if one worker thread ever had to run
+two members one after the other (fewer workers than tasks, another task split, a Taichi that
+changed the pass), the first would wait forever. The persistent kernel therefore runs only when
+(:func:`problem` returns None):
+
+1. the live Taichi runtime is the CPU backend of Taichi 1.7 with the multithreading pass on and
+   exactly T = ``backend.threads`` pool workers, and T is at most the CPUs this process may use
+   (spinning on shared cores is slow, not wrong, but auto never asks for it);
+2. a start-up self-test (:meth:`Team.self_test`, once per runtime and T) passes: the team meets
+   at 1000 barriers, each member on its own worker thread, within a spin limit;
+3. in the run every wait gives up after ``Team.spin_limit`` spins (a watchdog: ~1 minute on a
+   2 GHz core; a healthy wait is microseconds): the waiting member marks the team aborted (the
+   counter jumps by ABORT), every member leaves at its next barrier, and the Simulation restores
+   the state of the chunk start and continues with the serial kernel, bitwise as if nothing had
+   happened.
+
+If 1 or 2 fails the Simulation warns and runs the serial kernel. The results never depend on the
+kernel: the team computes every quantity with the serial kernel's expressions and every sum in
+the serial kernel's order (tests/test_determinism.py).
+"""
+
+import os
+
+import taichi as ti
+from taichi.lang import impl
+
+from taichi_dem.engine import backend
+
+SLOT = 512  # iterations per task of the CPU range-for split (Taichi's minimal block range)
+ABORT = 1 << 40  # added to the arrival counter when a member gives up waiting
+RUN_SPINS = 1 << 31  # watchdog of a run: spins before a member gives up (~1 min at 2 GHz)
+TEST_SPINS = 1 << 26  # the self-test's shorter watchdog (~1 s)
+TESTED_TAICHI = (1, 7)  # the Taichi whose task split the team relies on
+
+_self_tests: dict[tuple, str | None] = {}
+
+
+@ti.data_oriented
+class Team:
+    """A team of ``size`` persistent threads: arrival counter, watchdog and members' records."""
+
+    def __init__(self, size: int, spin_limit: int = RUN_SPINS):
+        backend.keep_alive(self)
+        self.size = int(size)
+        self.count = ti.field(ti.i64, ())  # barrier arrivals since start(); >= ABORT: aborted
+        self.spin_limit = ti.field(ti.i64, ())  # spins a member waits before giving up
+        self.done = ti.field(ti.i32, ())  # steps the team completed (member 0 writes it)
+        self.worker = ti.field(ti.i32, self.size)  # worker thread of each member (self-test)
+        self.spin_limit[None] = int(spin_limit)
+
+    @ti.func
+    def start(self):
+        """Before the team's loop (a serial statement of the kernel): no arrivals yet."""
+        self.count[None] = 0
+
+    @ti.func
+    def share(self, t, total):
+        """Member t's slice [lo, hi) of ``total`` items, as ti.Vector([lo, hi])."""
+        return ti.Vector([t * total // self.size, (t + 1) * total // self.size])
+
+    @ti.func
+    def sync(self, r):
+        """Arrive at barrier round r (0, 1, 2, ... in every member) and wait for the whole team.
+        Returns 1 if the team was aborted (by this member's watchdog or another's), else 0."""
+        c = ti.atomic_add(self.count[None], 1) + 1
+        target = (ti.cast(r, ti.i64) + 1) * self.size
+        limit = self.spin_limit[None]
+        spins = ti.i64(0)
+        while c < target and spins < limit:
+            c = ti.atomic_or(self.count[None], 0)  # an atomic read: reloaded every spin
+            spins += 1
+        aborted = 0
+        if c >= ti.i64(ABORT):
+            aborted = 1
+        elif c < target:  # the watchdog: give up and release everyone
+            ti.atomic_add(self.count[None], ti.i64(ABORT))
+            aborted = 1
+        return aborted
+
+    def aborted(self) -> bool:
+        """Whether the last team call was aborted by a watchdog."""
+        return int(self.count[None]) >= ABORT
+
+    @ti.kernel
+    def _drill(self, rounds: ti.i32):
+        self.start()
+        ti.loop_config(parallelize=self.size)
+        for k in range(self.size * SLOT):  # one member per task (module docstring)
+            if k % SLOT == 0:
+                t = k // SLOT
+                self.worker[t] = ti.global_thread_idx()
+                r = 0
+                while r < rounds:
+                    if self.sync(r) != 0:
+                        break
+                    r += 1
+
+    def self_test(self, rounds: int = 1000) -> str | None:
+        """Meet at ``rounds`` barriers under the current watchdog; None if the team worked, else
+        what went wrong."""
+        self._drill(rounds)
+        if self.aborted():
+            return (f"its {self.size} members did not all run at once (a barrier timed out after "
+                    f"{int(self.spin_limit[None])} spins)")
+        workers = sorted(int(w) for w in self.worker.to_numpy())
+        if len(set(workers)) != self.size:
+            return f"its {self.size} members ran on worker threads {workers}, not one each"
+        return None
+
+
+def static_problem(threads: int) -> str | None:
+    """Why the live Taichi runtime cannot host a team of ``threads`` members (condition 1 of the
+    module docstring), or None."""
+    live = backend.current()
+    if live is None or live[0] != "cpu":
+        return f"it needs the CPU backend (Taichi runs {live[0] if live else 'nothing'})"
+    version = tuple(ti.__version__[:2])
+    if version != TESTED_TAICHI:
+        return (f"it relies on the task split of Taichi {TESTED_TAICHI[0]}.{TESTED_TAICHI[1]} "
+                f"(this is Taichi {ti.__version__[0]}.{ti.__version__[1]})")
+    cfg = impl.current_cfg()
+    if not cfg.make_cpu_multithreading_loop:
+        return "Taichi's make_cpu_multithreading_loop pass is off"
+    if cfg.cpu_max_num_threads != threads:
+        return (f"the Taichi runtime has {cfg.cpu_max_num_threads} CPU threads, backend.threads "
+                f"= {threads}")
+    cpus = len(os.sched_getaffinity(0))
+    if threads > cpus:
+        return f"backend.threads = {threads} is more than the {cpus} CPUs this process may use"
+    return None
+
+
+def problem(threads: int) -> str | None:
+    """Why a team of ``threads`` members must not run here (conditions 1 and 2 of the module
+    docstring), or None. The self-test runs once per Taichi runtime and thread count."""
+    found = static_problem(threads)
+    if found is not None:
+        return found
+    key = (backend.current(), threads)
+    if key not in _self_tests:
+        _self_tests[key] = Team(threads, TEST_SPINS).self_test()
+    return _self_tests[key]
