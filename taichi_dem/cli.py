@@ -28,14 +28,20 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--no-render", action="store_true", help="skip frames and figures")
 
     b = sub.add_parser("bench", help="engine benchmark on a dense cohesive packing")
-    b.add_argument("--n", type=int, default=9000, help="number of discs")
+    b.add_argument("--n", type=int, nargs="+", default=[9000], help="numbers of discs")
     b.add_argument("--threads", type=int, nargs="*", default=None, help="thread counts (default 1 2)")
     b.add_argument("--steps", type=int, default=2000, help="timed steps per measurement")
     b.add_argument("--relax", type=int, default=20000, help="untimed relaxation steps of the scene")
     b.add_argument("--json", action="store_true", help="one JSON object per measurement")
     b.add_argument("--arch", default="cpu")
-    b.add_argument("--kernel", choices=["auto", "serial", "parallel", "both"], default="auto",
-                   help="step kernel (backend.kernel); both = serial and parallel rows")
+    b.add_argument("--kernel", choices=["auto", "serial", "parallel", "persistent", "all"],
+                   default="auto", help="step kernel (backend.kernel); all = a row for each")
+    b.add_argument("--scaling", action="store_true",
+                   help="N = 2000 ... 144000 (steps and relaxation scaled with N) instead of --n")
+    b.add_argument("--calibrate", nargs="?", const="", default=None, metavar="FILE",
+                   help="fit the step cost model of the run-time estimate on both scenes and "
+                   "write it to FILE (default $TAICHI_DEM_COST_FILE or "
+                   "~/.cache/taichi-dem/step_cost.json)")
     b.add_argument("--what", choices=["engine", "cells", "render", "lammps", "all"], default="engine",
                    help="lammps: the same scene in LAMMPS (lmp on the PATH), --threads = MPI ranks")
 

@@ -94,16 +94,6 @@ def test_the_watchdog_leaves_the_team_and_continues_bitwise(monkeypatch):
     assert np.array_equal(sim.stress_tensor(), reference.stress_tensor())
 
 
-def test_auto_choice():
-    b = config.Config().backend
-    assert backend.step_kernel(b, 100_000) == "serial"  # 1 thread
-    two = config.Config().replace(backend={"threads": 2}).backend
-    assert backend.step_kernel(two, backend.PERSISTENT_MIN_N - 1) == "serial"
-    assert backend.step_kernel(two, backend.PERSISTENT_MIN_N) == "persistent"
-    gpu = config.Config().replace(backend={"arch": "cuda"}).backend
-    assert backend.step_kernel(gpu, 10) == "parallel"
-
-
 def test_persistent_needs_the_cpu():
     with pytest.raises(config.ConfigError, match="persistent kernel runs on the CPU only"):
         config.Config().replace(backend={"kernel": "persistent", "arch": "cuda"})

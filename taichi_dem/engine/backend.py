@@ -1,4 +1,4 @@
-"""Taichi initialisation, done explicitly (never at import), and the step-kernel choice.
+"""Taichi initialisation, done explicitly (never at import).
 
 ``init`` may be called again with the same settings (no-op) or with new ones (Taichi is reset,
 so every Simulation built before becomes invalid). Asking for an arch this machine does not
@@ -49,25 +49,6 @@ def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: 
 
 def init_from_config(cfg) -> None:
     init(cfg.backend.arch, cfg.backend.threads, cfg.numerics.precision)
-
-
-# From this many discs the persistent kernel on 2 or more CPU threads beats the serial kernel on
-# one (README "Engine benchmark", `taichi-dem bench --kernel all --scaling`): below it the
-# barriers cost more than the second thread saves.
-PERSISTENT_MIN_N = 1000
-
-
-def step_kernel(backend_cfg, n: int) -> str:
-    """The step kernel of a Simulation of n discs (config [backend]): "serial" (many steps per
-    call, serial loops), "parallel" (one call per step, parallel loops) or "persistent" (many
-    steps per call on a team of threads, engine/persistent.py). ``auto``: the measured fastest."""
-    if backend_cfg.kernel != "auto":
-        return backend_cfg.kernel
-    if backend_cfg.arch != "cpu":
-        return "parallel"
-    if backend_cfg.threads == 1 or n < PERSISTENT_MIN_N:
-        return "serial"
-    return "persistent"
 
 
 # Taichi keys compiled template kernels by the identity of their object arguments (a weak

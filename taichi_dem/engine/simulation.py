@@ -46,7 +46,7 @@ import numpy as np
 import taichi as ti
 
 from taichi_dem.config import Config
-from taichi_dem.engine import backend, persistent
+from taichi_dem.engine import backend, cost, persistent
 from taichi_dem.engine.controller import EquilibriumCriteria, servo_rate
 from taichi_dem.engine.forces import (dlvo_force, dlvo_force_tabulated, dlvo_table_np, normal_contact_force,
                      tangential_force)
@@ -110,7 +110,7 @@ class Simulation:
             raise ValueError(f"position has shape {position.shape}: need (N, 2) with N >= 2")
         self._check_box(np.asarray(box, dtype=np.float64))
         self._warn = warn
-        self.kernel = backend.step_kernel(cfg.backend, n)  # "serial", "parallel" or "persistent"
+        self.kernel = cost.step_kernel(cfg.backend, n)  # "serial", "parallel" or "persistent"
         if self.kernel == "persistent":
             problem = persistent.problem(cfg.backend.threads)
             if problem is not None:
@@ -310,6 +310,11 @@ class Simulation:
         i, j = np.minimum(i, j), np.maximum(i, j)
         order = np.lexsort((j, i))
         return Contacts(np.stack([i, j], 1)[order], fn[order], ft[order], d[order])
+
+    def disc_forces(self) -> np.ndarray:
+        """Total pair force on each disc (N, 2) N, original id order, from the last force
+        evaluation (the last step's, or set_state's)."""
+        return self.force.to_numpy().astype(np.float64)[self._order()]
 
     def coordination(self) -> np.ndarray:
         """Number of touching neighbours of each disc (N,), original id order."""

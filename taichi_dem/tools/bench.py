@@ -1,43 +1,78 @@
-"""``taichi-dem bench``: engine speed on a dense cohesive packing (a measurement, not a test).
+"""``taichi-dem bench``: engine speed on the bench scenes (a measurement, not a test).
 
-The scene (:mod:`taichi_dem.tools.scenes`) is relaxed under the stress servo at P* = 0.32 for
-``relax`` steps (not timed, once). Each measurement loads the relaxed state (with its tangential
-history) into a fresh Simulation for one (threads, kernel) setting and times ``steps`` steps (best of ``repeat``) after a warm-up that also triggers every
-kernel compilation. The compile time is the wall time of the first call (JIT; Taichi's offline
-cache makes later runs faster). ``--what lammps`` runs the same relaxed scene in LAMMPS
-(``bench_lammps.py``); ``--what cells`` and ``--what render`` run :mod:`.bench_cells` and
-:mod:`.bench_render`.
+A scene (:mod:`taichi_dem.tools.scenes`: "dense" by default) is run under its servo for
+``relax`` steps (not timed, once per N). Each measurement loads that state (with its tangential
+history) into a fresh Simulation for one (threads, kernel) setting and times ``steps`` steps
+(best of ``repeat``) after a warm-up of ``steps`` steps that also triggers every kernel
+compilation. The compile time is the wall time of the first call (JIT; Taichi's offline cache
+makes later runs faster). Every row is one JSON object with what is needed to compare runs on
+other machines or days (CPU model, load average before and after).
+
+* ``--kernel all``: serial, parallel and persistent rows for every thread count.
+* ``--scaling``: N = 2000 ... 144,000 (:data:`SCALING_N`), with the steps scaled to ~constant
+  particle-steps per measurement (:func:`scaled_steps`).
+* ``--calibrate [FILE]``: both scenes at :data:`CALIBRATION_N` for every kernel and thread count;
+  fits the step cost model (:mod:`taichi_dem.engine.cost`) and writes it to FILE (default
+  ``engine.cost.default_path()``), which the run-time estimate reads.
+* ``--what lammps``: the same relaxed state in LAMMPS (``bench_lammps.py``) beside our engine
+  rows; ``--what cells`` and ``--what render`` run :mod:`.bench_cells` and :mod:`.bench_render`.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import platform
 import time
 
 import numpy as np
 
+from taichi_dem.engine import cost
+from taichi_dem.storage.durable import atomic_write_bytes
 from taichi_dem.tools import bench_cells, bench_render
 from taichi_dem.tools.bench_lammps import bench_lammps
 from taichi_dem.tools.scenes import bench_config, relaxed_scene, start_servo
 
+SCALING_N = (2000, 4500, 9000, 18000, 36000, 72000, 144000)
+CALIBRATION_N = (250, 1000, 4000, 16000, 64000)
 
-def bench_engine(n: int = 9000, threads=(1, 2), steps: int = 2000, relax: int = 20000,
-                 repeat: int = 3, arch: str = "cpu", kernels=("auto",)) -> list[dict]:
-    """One measurement dict per (thread count, kernel) (see module docstring)."""
+
+def machine() -> str:
+    """CPU model and CPU count of this machine (for the rows and the calibration file)."""
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{model}, {len(os.sched_getaffinity(0))} CPUs"
+
+
+def scaled_steps(n: int, steps: int, relax: int) -> tuple[int, int]:
+    """(timed steps, relaxation steps) at N for a scaling series set by ``steps`` and ``relax``
+    at N = 9000: the timed particle-steps stay ~constant (at least 300 steps), the relaxation
+    shrinks above 9000 discs (at least 3000 steps)."""
+    return max(300, steps * 9000 // n), max(3000, min(relax, relax * 9000 // n))
+
+
+def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch: str = "cpu",
+                 kernels=("auto",), scene: str = "dense") -> list[dict]:
+    """One measurement dict per (thread count, kernel) on ``state`` (see module docstring)."""
     from taichi_dem.engine import backend
     from taichi_dem.engine.simulation import Simulation
 
-    state = relaxed_scene(n, relax, arch, 1).state()
+    n = state.n
     results = []
     for th in threads:
         for kernel in kernels:
             cfg = bench_config(n, arch, th, kernel)
             backend.init(arch, th, cfg.numerics.precision)
+            load0 = os.getloadavg()[0]
             t0 = time.perf_counter()
             sim = Simulation(cfg, state.position, state.box, warn=lambda *a: None)
             sim.set_state(state)
-            start_servo(sim, cfg)
+            start_servo(sim, cfg, scene)
             sim.run(1)
             compile_s = time.perf_counter() - t0
             sim.run(steps)  # warm-up: list rebuilds and disc sorts compiled too
@@ -49,16 +84,29 @@ def bench_engine(n: int = 9000, threads=(1, 2), steps: int = 2000, relax: int = 
                 best = min(best, time.perf_counter() - t)
             c = sim.contacts()
             results.append({
-                "what": "engine", "n": n, "threads": th, "arch": arch,
-                "kernel": "serial" if sim.serial else "parallel", "steps": steps,
+                "what": "engine", "scene": scene, "n": n, "threads": th, "arch": arch,
+                "kernel_asked": kernel, "kernel": sim.kernel, "steps": steps,
                 "steps_per_s": steps / best, "particle_steps_per_s": n * steps / best,
                 "us_per_step": best / steps * 1e6, "compile_s": compile_s,
                 "mean_contacts": 2 * len(c.pairs) / n, "pairs_listed": int(sim.nl.npairs[None]),
                 "rebuilds_per_1000_steps": 1000 * (sim.nl.rebuilds - r0) / (repeat * steps),
                 "packing_fraction": n * math.pi * cfg.physics.radius**2 / float(np.prod(sim.state(False).box)),
-                "dt_s": sim.dt,
+                "dt_s": sim.dt, "machine": machine(), "load_before": load0,
+                "load_after": os.getloadavg()[0],
             })
     return results
+
+
+def calibrate(threads, kernels, arch: str = "cpu", steps: int = 2000, relax: int = 20000,
+              sizes=CALIBRATION_N) -> tuple[list[dict], cost.CostModel]:
+    """Bench rows of both scenes at ``sizes`` and the step cost model fitted to them."""
+    rows = []
+    for scene in ("dense", "loose"):
+        for n in sizes:
+            s, r = scaled_steps(n, steps, relax)
+            state = relaxed_scene(n, r, arch, scene=scene).state()
+            rows += bench_engine(state, threads, s, arch=arch, kernels=kernels, scene=scene)
+    return rows, cost.fit(rows, f"{machine()}, {time.strftime('%Y-%m-%d')}")
 
 
 def _print(rows: list[dict], as_json: bool):
@@ -66,36 +114,51 @@ def _print(rows: list[dict], as_json: bool):
         if as_json:
             print(json.dumps(r))
         elif r["what"] == "engine":
-            print(f"engine n={r['n']} threads={r['threads']} kernel={r['kernel']}: "
+            print(f"engine {r['scene']} n={r['n']} threads={r['threads']} kernel={r['kernel']}: "
                   f"{r['steps_per_s']:,.0f} steps/s, "
                   f"{r['particle_steps_per_s'] / 1e6:.1f} M particle-steps/s "
                   f"({r['us_per_step']:.0f} us/step), compile {r['compile_s']:.1f} s, "
                   f"mean contacts {r['mean_contacts']:.2f}, {r['pairs_listed']} listed pairs, "
-                  f"{r['rebuilds_per_1000_steps']:.2f} rebuilds/1000 steps")
+                  f"{r['rebuilds_per_1000_steps']:.2f} rebuilds/1000 steps, load "
+                  f"{r['load_before']:.1f}/{r['load_after']:.1f}")
         elif r["what"] == "cells":
             print(bench_cells.format_row(r))
         elif r["what"] == "render":
             print(bench_render.format_row(r))
+        elif r["what"] == "cost":
+            print(f"cost {r['kernel']} threads={r['threads']}: {r['overhead_s'] * 1e6:.2f} us/step "
+                  f"+ {r['per_disc_s'] * 1e9:.2f} ns/disc + {r['per_pair_s'] * 1e9:.2f} ns/pair")
         else:
             print(f"lammps n={r['n']} ranks={r['ranks']}: {r['steps_per_s']:,.0f} steps/s, "
                   f"{r['particle_steps_per_s'] / 1e6:.1f} M particle-steps/s "
                   f"({r['us_per_step']:.0f} us/step); pressure at the start "
-                  f"{r['pressure_lammps']:.9g} N/m (taichi-dem {r['pressure_taichi_dem']:.9g})")
+                  f"{r['pressure_lammps']:.9g} N/m (taichi-dem, history cleared: "
+                  f"{r['pressure_taichi_dem']:.9g}); per-disc force difference / F0: max "
+                  f"{r['force_diff_max']:.2e}, rms {r['force_diff_rms']:.2e} (forces rms "
+                  f"{r['force_rms']:.2e})")
 
 
 def bench_command(args) -> int:
     rows: list[dict] = []
     what = args.what
     threads = tuple(args.threads) if args.threads else (1, 2)
-    if what in ("engine", "all"):
-        kernels = ("serial", "parallel") if args.kernel == "both" else (args.kernel,)
-        rows += bench_engine(args.n, threads, args.steps, args.relax, arch=args.arch,
-                             kernels=kernels)
+    kernels = cost.KERNELS if args.kernel == "all" else (args.kernel,)
+    if args.calibrate is not None:
+        cal_rows, model = calibrate(threads, kernels, args.arch, args.steps, args.relax)
+        path = args.calibrate or cost.default_path()
+        atomic_write_bytes(path, (json.dumps(model.to_json(), indent=1) + "\n").encode())
+        rows += cal_rows + [{"what": "cost", **c, "file": str(path)}
+                            for c in model.to_json()["costs"]]
+    elif what in ("engine", "all", "lammps"):
+        for n in (SCALING_N if args.scaling else args.n):
+            steps, relax = scaled_steps(n, args.steps, args.relax) if args.scaling else (args.steps, args.relax)
+            state = relaxed_scene(n, relax, args.arch).state()
+            rows += bench_engine(state, threads, steps, arch=args.arch, kernels=kernels)
+            if what == "lammps":
+                rows += bench_lammps(state, ranks=threads, steps=steps)
     if what in ("cells", "all"):
         rows += bench_cells.bench_cells()
     if what in ("render", "all"):
         rows += bench_render.bench_render()
-    if what == "lammps":
-        rows += bench_lammps(args.n, ranks=threads, steps=args.steps, relax=args.relax)
     _print(rows, args.json)
     return 0

@@ -1,0 +1,170 @@
+"""The measured cost of a step, per step kernel and CPU thread count, and the kernel choice.
+
+Wall seconds per step of a scene of N discs with P listed pairs, for one (kernel, threads):
+
+    t = overhead + per_disc N + per_pair P
+
+``overhead`` holds what does not grow with the scene (kernel launches, barriers, the Python of a
+neighbour-list rebuild); ``per_disc`` the kicks, drifts, gathers and the binning of a rebuild;
+``per_pair`` the pair loop, the stress sums and the list build. Rebuilds and the servo are in it
+at the rates of the scenes it was fitted on: ``taichi-dem bench --calibrate`` times both bench
+scenes (the dense relaxed packing, ~2.5 listed pairs per disc, and the loose start of an
+oedometer run, ~1) at several N for every kernel and thread count and fits the three
+coefficients by least squares on the relative error (:func:`fit`). :data:`DEFAULT` is that fit on
+the development machine (README "Engine benchmark"); a calibration file written by ``bench
+--calibrate`` (:func:`default_path`) replaces it on the machine that wrote it (:func:`load`).
+
+``backend.kernel = "auto"`` (:func:`step_kernel`) follows the DEFAULT fit: one thread -> serial;
+two or more -> persistent from :data:`PERSISTENT_MIN_N` discs (where the fitted persistent cost on
+2 threads falls below the serial cost on 1), serial below; another arch -> parallel.
+
+No Taichi here: the protocol's run-time estimate imports this module.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+KERNELS = ("serial", "parallel", "persistent")
+PERSISTENT_MIN_N = 1000  # discs (see module docstring; tests/test_cost.py checks it against DEFAULT)
+
+
+@dataclass(frozen=True)
+class StepCost:
+    """Seconds per step = overhead_s + per_disc_s N + per_pair_s P."""
+
+    overhead_s: float  # s per step
+    per_disc_s: float  # s per disc and step
+    per_pair_s: float  # s per listed pair and step
+
+    def seconds(self, n: float, pairs: float) -> float:
+        return self.overhead_s + self.per_disc_s * n + self.per_pair_s * pairs
+
+
+@dataclass(frozen=True)
+class CostModel:
+    """StepCost per (kernel, threads) on one machine (``measured_on`` says which)."""
+
+    costs: dict  # (kernel, threads) -> StepCost
+    measured_on: str
+
+    def step_cost(self, kernel: str, threads: int) -> tuple[StepCost, int] | None:
+        """The cost of ``kernel`` on ``threads`` threads, or of the largest measured thread count
+        below it (returned with it); None if the kernel was never measured on <= threads."""
+        have = [t for (k, t) in self.costs if k == kernel and t <= threads]
+        if not have:
+            return None
+        best = max(have)
+        return self.costs[(kernel, best)], best
+
+    def to_json(self) -> dict:
+        return {"measured_on": self.measured_on,
+                "costs": [{"kernel": k, "threads": t, **asdict(c)}
+                          for (k, t), c in sorted(self.costs.items())]}
+
+    @staticmethod
+    def from_json(data: dict, source: str = "cost model") -> "CostModel":
+        try:
+            costs = {(str(c["kernel"]), int(c["threads"])):
+                     StepCost(float(c["overhead_s"]), float(c["per_disc_s"]), float(c["per_pair_s"]))
+                     for c in data["costs"]}
+            measured_on = str(data["measured_on"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{source}: not a step cost model ({exc!r}); rewrite it with "
+                             "`taichi-dem bench --calibrate`") from None
+        for (k, t), c in costs.items():
+            if k not in KERNELS or t < 1 or min(c.overhead_s, c.per_disc_s, c.per_pair_s) < 0:
+                raise ValueError(f"{source}: bad entry kernel = {k!r}, threads = {t}, {c}: "
+                                 f"kernels {KERNELS}, threads >= 1, coefficients >= 0")
+        return CostModel(costs, measured_on)
+
+
+# Fitted to `taichi-dem bench --calibrate` on the development machine (see module docstring).
+DEFAULT = CostModel({
+    ("serial", 1): StepCost(2.0e-5, 5.0e-9, 1.0e-8),
+    ("serial", 2): StepCost(2.0e-5, 5.0e-9, 1.0e-8),
+    ("parallel", 1): StepCost(1.5e-4, 5.0e-9, 1.0e-8),
+    ("parallel", 2): StepCost(2.5e-4, 3.0e-9, 6.0e-9),
+    ("persistent", 1): StepCost(2.5e-5, 5.0e-9, 1.0e-8),
+    ("persistent", 2): StepCost(3.0e-5, 3.0e-9, 6.0e-9),
+}, measured_on="placeholder")
+
+
+def default_path() -> Path:
+    """Where ``bench --calibrate`` writes and :func:`load` reads: $TAICHI_DEM_COST_FILE, else
+    ~/.cache/taichi-dem/step_cost.json."""
+    env = os.environ.get("TAICHI_DEM_COST_FILE")
+    return Path(env) if env else Path.home() / ".cache" / "taichi-dem" / "step_cost.json"
+
+
+def load(path: str | Path | None = None) -> CostModel:
+    """The calibration file at ``path`` (default :func:`default_path`) if it exists, else
+    :data:`DEFAULT`. A file that exists but is not a cost model is an error naming it."""
+    path = Path(path) if path is not None else default_path()
+    if not path.is_file():
+        return DEFAULT
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not JSON ({exc}); rewrite it with `taichi-dem bench "
+                         "--calibrate`") from None
+    return CostModel.from_json(data, str(path))
+
+
+def fit(rows: list[dict], measured_on: str) -> CostModel:
+    """Least-squares fit of the StepCost of every (kernel, threads) in ``rows`` (bench rows with
+    n, pairs_listed, us_per_step, kernel, threads), minimising the relative error; a coefficient
+    that would come out negative is dropped (set to 0) and the others refitted. Needs three rows
+    per (kernel, threads) with at least two different pairs-per-disc ratios or N."""
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault((r["kernel"], int(r["threads"])), []).append(r)
+    costs = {}
+    for key, rs in groups.items():
+        if len(rs) < 3:
+            raise ValueError(f"fit: {len(rs)} measurements of kernel {key[0]} on {key[1]} threads: "
+                             "need at least 3 (several N, both scenes)")
+        a = np.array([[1.0, r["n"], r["pairs_listed"]] for r in rs])
+        t = np.array([r["us_per_step"] * 1e-6 for r in rs])
+        w = a / t[:, None]  # relative residuals: (a x - t) / t
+        keep = [0, 1, 2]
+        while True:
+            coef, *_ = np.linalg.lstsq(w[:, keep], np.ones(len(t)), rcond=None)
+            if np.all(coef >= 0) or len(keep) == 1:
+                break
+            keep.pop(int(np.argmin(coef)))
+        full = np.zeros(3)
+        full[keep] = np.maximum(coef, 0.0)
+        costs[key] = StepCost(*(float(c) for c in full))
+    return CostModel(costs, measured_on)
+
+
+def step_kernel(backend_cfg, n: int) -> str:
+    """The step kernel of a Simulation of n discs (config [backend]): "serial" (many steps per
+    call, serial loops), "parallel" (one call per step, parallel loops) or "persistent" (many
+    steps per call on a team of threads, engine/persistent.py); ``auto`` as in the module
+    docstring."""
+    if backend_cfg.kernel != "auto":
+        return backend_cfg.kernel
+    if backend_cfg.arch != "cpu":
+        return "parallel"
+    if backend_cfg.threads == 1 or n < PERSISTENT_MIN_N:
+        return "serial"
+    return "persistent"
+
+
+def crossover(model: CostModel, pairs_per_disc: float) -> float:
+    """N above which the persistent kernel on 2 threads is cheaper than the serial kernel on 1
+    under ``model`` (math.inf if never, 0 if always)."""
+    s, p = model.costs[("serial", 1)], model.costs[("persistent", 2)]
+    slope = (s.per_disc_s + s.per_pair_s * pairs_per_disc) - (p.per_disc_s + p.per_pair_s * pairs_per_disc)
+    gap = p.overhead_s - s.overhead_s
+    if slope <= 0:
+        return math.inf if gap >= 0 else 0.0
+    return max(gap / slope, 0.0)
