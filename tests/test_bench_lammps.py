@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from taichi_dem.tools import bench_lammps
-from taichi_dem.tools.scenes import relaxed_scene
+from taichi_dem.tools.scenes import bench_config, relaxed_scene
 from taichi_dem import config
 from taichi_dem.engine import model
 from taichi_dem.engine.forces import dlvo_force_np
@@ -62,14 +62,29 @@ def test_inputs_hold_the_scene_and_the_laws(tmp_path):
 
 
 @pytest.mark.skipif(shutil.which("lmp") is None, reason="LAMMPS (lmp) not installed")
-def test_lammps_sees_the_same_pressure(tmp_path):
-    """The relaxed bench scene (small), box still: the starting pressure (kinetic + virial) in
-    LAMMPS equals ours to 1e-4 (LAMMPS resamples the table in r^2 with splines)."""
-    sim = relaxed_scene(n=400, relax=3000)
-    sim.set_servo(None)
-    sim.set_rate((0.0, 0.0))
-    sim.run(1)  # forces at the current state with the box still
-    bench_lammps.write_inputs(tmp_path, sim.state(history=False), sim.model, steps=5, warmup=0)
+def test_lammps_sees_the_same_forces(tmp_path):
+    """The relaxed bench scene (small) without its tangential history, box still: the starting
+    pressure (kinetic + virial) in LAMMPS equals ours to 1e-4 (LAMMPS resamples the table in r^2
+    with splines) and every disc's total force agrees to 1e-5 F0."""
+    state = relaxed_scene(n=400, relax=3000).state()
+    sim = bench_lammps.reference_forces(state, bench_config(400, "cpu", 1, "auto"))
+    assert len(sim.state().history_pairs) == 0 and np.all(sim.state().rate == 0)
+    bench_lammps.write_inputs(tmp_path, state, sim.model, steps=5, warmup=0)
     res = bench_lammps.run_lammps(tmp_path, ranks=1)
     assert res["n"] == 400 and res["steps"] == 5
     assert res["pressure_at_start"] == pytest.approx(sim.pressure(), rel=1e-4)
+    ours = sim.disc_forces()
+    diff = np.linalg.norm(res["forces_at_start"] - ours, axis=1) / MD.pull_off
+    assert diff.max() < 1e-5
+    assert np.sqrt(np.mean(np.sum(ours**2, 1))) / MD.pull_off > 1e-3  # forces that can disagree
+
+
+@pytest.mark.skipif(shutil.which("lmp") is None, reason="LAMMPS (lmp) not installed")
+def test_bench_rows_on_one_and_two_ranks():
+    state = relaxed_scene(n=400, relax=1000).state()
+    rows = bench_lammps.bench_lammps(state, ranks=(1, 2), steps=20, warmup=5)
+    assert [r["ranks"] for r in rows] == [1, 2]  # LAMMPS itself says how many procs ran
+    for r in rows:
+        assert r["n"] == 400 and r["steps"] == 20 and r["particle_steps_per_s"] > 0
+        assert r["pressure_lammps"] == pytest.approx(r["pressure_taichi_dem"], rel=1e-4)
+        assert r["force_diff_max"] < 1e-5 and r["force_rms"] > 1e-3

@@ -79,17 +79,21 @@ def test_sphere_mass_picks_overdamped_step_and_states_run_time():
     assert md.dt_limit > 0.2 * 2 * m_eff / md.cn
     assert md.dt == pytest.approx(BASE.numerics.dt_safety * md.dt_limit)
     est = estimate_run(SPHERE)
-    assert est["steps"] > 1e8 and est["seconds"] > 86400
+    assert est["steps_needed"] > 1e8 and est["seconds_needed"] > 86400
+    # every load step needs more than its budget: the run does max_steps each and says so
+    assert est["over_budget"] == 7 and est["steps"] == 7 * SPHERE.loading.max_steps
     msg = est["message"]
     assert "overdamped" in msg and "mass_scaling" in msg and "days" in msg
-    # the default disc mass needs no hint and is a ~1e6-step program
+    assert "7 of the 7 load steps need more than loading.max_steps" in msg
+    # the default disc mass needs no hint and is a ~1e6-step program within its budget
     dflt = estimate_run(BASE)
     assert 3e5 < dflt["steps"] < 3e6 and "mass_scaling" not in dflt["message"]
+    assert dflt["over_budget"] == 0 and dflt["steps"] == dflt["steps_needed"]
     # the suggested scaling makes it underdamped-ish and ~1000x cheaper
     lam = math.ceil(zeta**2)
     scaled = estimate_run(SPHERE.replace(physics={"mass_scaling": float(lam)}))
     assert scaled["zeta"] == pytest.approx(1.0, rel=0.01)
-    assert scaled["steps"] < 1e-2 * est["steps"]
+    assert scaled["steps_needed"] < 1e-2 * est["steps_needed"]
 
 
 def test_sphere_mass_runs_stably_and_approaches_delta0_without_overshoot():

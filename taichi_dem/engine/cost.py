@@ -32,7 +32,11 @@ from pathlib import Path
 import numpy as np
 
 KERNELS = ("serial", "parallel", "persistent")
-PERSISTENT_MIN_N = 1000  # discs (see module docstring; tests/test_cost.py checks it against DEFAULT)
+
+# Listed pairs per disc (neighbour list, r_list = 2R + h_cut + skin), default physics, measured:
+# ~1 in the loose compaction at the start of an oedometer run (the loose bench scene; 0.9 -> 1.3
+# in a 60-disc run), ~2.5 in a dense packing (the dense bench scene: 22,900 pairs for 9000 discs).
+PAIRS_PER_DISC = {"loose": 1.0, "dense": 2.5}
 
 
 @dataclass(frozen=True)
@@ -145,6 +149,20 @@ def fit(rows: list[dict], measured_on: str) -> CostModel:
     return CostModel(costs, measured_on)
 
 
+def crossover(model: CostModel, pairs_per_disc: float) -> float:
+    """N from which the persistent kernel on 2 threads is no dearer than the serial kernel on 1
+    under ``model`` (math.inf if never)."""
+    s, p = model.costs[("serial", 1)], model.costs[("persistent", 2)]
+    slope = (s.per_disc_s + s.per_pair_s * pairs_per_disc) - (p.per_disc_s + p.per_pair_s * pairs_per_disc)
+    gap = p.overhead_s - s.overhead_s
+    if slope > 0:
+        return max(gap / slope, 0.0)
+    return 0.0 if gap <= 0 else math.inf
+
+
+PERSISTENT_MIN_N = math.ceil(crossover(DEFAULT, PAIRS_PER_DISC["dense"]))  # discs
+
+
 def step_kernel(backend_cfg, n: int) -> str:
     """The step kernel of a Simulation of n discs (config [backend]): "serial" (many steps per
     call, serial loops), "parallel" (one call per step, parallel loops) or "persistent" (many
@@ -158,13 +176,3 @@ def step_kernel(backend_cfg, n: int) -> str:
         return "serial"
     return "persistent"
 
-
-def crossover(model: CostModel, pairs_per_disc: float) -> float:
-    """N above which the persistent kernel on 2 threads is cheaper than the serial kernel on 1
-    under ``model`` (math.inf if never, 0 if always)."""
-    s, p = model.costs[("serial", 1)], model.costs[("persistent", 2)]
-    slope = (s.per_disc_s + s.per_pair_s * pairs_per_disc) - (p.per_disc_s + p.per_pair_s * pairs_per_disc)
-    gap = p.overhead_s - s.overhead_s
-    if slope <= 0:
-        return math.inf if gap >= 0 else 0.0
-    return max(gap / slope, 0.0)

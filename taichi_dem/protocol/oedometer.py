@@ -122,9 +122,7 @@ class Oedometer:
         self.out.mkdir(parents=True, exist_ok=True)
         self.progress = Progress(self.out / "log.txt", self.quiet)
         if self.resume_from is None:
-            # whole-program speed of the serial kernel measured here: 23 M particle-steps/s
-            # (N = 9000 paper cases) to 28 M (N = 900 study defaults)
-            self.progress.event(estimate_run(self.cfg, particle_steps_per_s=2.5e7)["message"])
+            self.progress.event(estimate_run(self.cfg)["message"])
         snap = self.resume_from
         # the cell grid depends only on the current box (Simulation.max_cells comes from N), so a
         # resumed run can be built directly from its snapshot and still match bit for bit
