@@ -774,8 +774,11 @@ class Simulation:
                         self.box[None] = L
                     rate = self.rate[None]
                     b = team.share(t, (self.nl.npairs[None] + LANES - 1) // LANES)
-                    for blk in range(b[0], b[1]):
-                        self._pair_block(pb, blk * LANES, self.dt, L, rate)
+                    # from block 0, not b[0]: a loop index that starts at a runtime offset made
+                    # the pair block 1.3x slower (measured; the 8-lane loads are not vectorised)
+                    for blk in range(b[1]):
+                        if blk >= b[0]:
+                            self._pair_block(pb, blk * LANES, self.dt, L, rate)
                     if team.sync(r + 1) != 0:
                         break
                     self._kick_check(pb, d[0], d[1])
