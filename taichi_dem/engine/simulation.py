@@ -27,13 +27,18 @@ Order of one step (velocity Verlet, dt from the Model):
    stress tensor, kinetic energy, the overlap guard, the stress servo (``controller.py``) and
    the equilibrium counter; the list's skin threshold for the new box and rate.
 
-Steps run inside one kernel call per chunk. The serial kernel (``backend.kernel``, the default
-on the CPU below ``backend.PARALLEL_MIN_N`` discs) loops over steps inside one call with serial
-loops: no per-step launch or thread-pool cost. The parallel kernel is one call per step whose
-loops are parallel. A chunk ends at its step count, when the neighbour list must be rebuilt, on an
-error, or (if asked) when the equilibrium criteria have held for a window. The rebuild (discs
-sorted by cell every ``numerics.sort_every`` rebuilds, tangential history carried across) is
-done at the start of the next chunk. Both kernels give bitwise identical results.
+Three step kernels (``backend.kernel``; ``auto`` picks by thread count and N, ``engine/cost.py``):
+the serial kernel loops over the steps of a chunk inside one call with serial loops (no per-step
+launch or thread-pool cost); the parallel kernel is one call per step whose loops are parallel;
+the persistent kernel runs the steps of a chunk inside one call on a team of ``backend.threads``
+threads, each owning a slice of the discs and of the pair blocks, the phases 1-4 separated by a
+spin barrier (``engine/persistent.py``: the team, its barrier and the guard against deadlock;
+a watchdog restores the chunk start and continues with the serial kernel). A chunk ends at its
+step count, when the neighbour list must be rebuilt, on an error, or (if asked) when the
+equilibrium criteria have held for a window. The rebuild (discs sorted by cell every
+``numerics.sort_every`` rebuilds, tangential history carried across) is done at the start of the
+next chunk. All three kernels give bitwise identical results on the CPU, on any thread count:
+every quantity has one expression and every sum one order.
 
 This module is over 500 lines: it is one ``@ti.data_oriented`` class whose step kernels, state
 transfer and measurements all work on the same fields.
