@@ -42,8 +42,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="fit the step cost model of the run-time estimate on both scenes and "
                    "write it to FILE (default $TAICHI_DEM_COST_FILE or "
                    "~/.cache/taichi-dem/step_cost.json)")
-    b.add_argument("--what", choices=["engine", "cells", "render", "lammps", "all"], default="engine",
-                   help="lammps: the same scene in LAMMPS (lmp on the PATH), --threads = MPI ranks")
+    b.add_argument("--what", choices=["engine", "cells", "render", "lammps", "estimate", "all"],
+                   default="engine", help="lammps: the same scene in LAMMPS (lmp on the PATH), "
+                   "--threads = MPI ranks; estimate: the run-time estimate against the first "
+                   "load step run for --steps steps")
 
     s = sub.add_parser("summary", help="per-load-step table of a run file")
     s.add_argument("run_file")

@@ -16,6 +16,8 @@ other machines or days (CPU model, load average before and after).
   ``engine.cost.default_path()``), which the run-time estimate reads.
 * ``--what lammps``: the same relaxed state in LAMMPS (``bench_lammps.py``) beside our engine
   rows; ``--what cells`` and ``--what render`` run :mod:`.bench_cells` and :mod:`.bench_render`.
+* ``--what estimate``: the step cost model and the run-time estimate against the start of real
+  runs (:func:`check_estimate`) at each N.
 """
 
 from __future__ import annotations
@@ -109,6 +111,52 @@ def calibrate(threads, kernels, arch: str = "cpu", steps: int = 2000, relax: int
     return rows, cost.fit(rows, f"{machine()}, {time.strftime('%Y-%m-%d')}")
 
 
+def check_estimate(n: int, threads: int, kernel: str, steps: int, arch: str = "cpu",
+                   warm: int = 2000) -> dict:
+    """The estimate's cost per step against a real run: the oedometer's initial state for N discs
+    (:func:`~taichi_dem.protocol.initial.random_loose`) under the servo at the program's first
+    pressure, ``warm`` steps (kernel compilation and first rebuilds: the start-up, reported), then
+    ``steps`` timed steps of the compaction. The ratio to the step cost model at the listed pairs
+    measured checks the model; the ratio to the estimate's first load step (which assumes
+    ``cost.PAIRS_PER_DISC["loose"]``) checks the estimate."""
+    from taichi_dem.config import Config
+    from taichi_dem.engine import backend
+    from taichi_dem.engine.controller import rate_cap
+    from taichi_dem.engine.simulation import Simulation
+    from taichi_dem.protocol.initial import random_loose
+    from taichi_dem.protocol.program import pressure_program
+
+    cfg = Config().replace(system={"n": n}, backend={"arch": arch, "threads": threads,
+                                                     "kernel": kernel})
+    backend.init_from_config(cfg)
+    s = cfg.system
+    pos, box = random_loose(n, cfg.physics.radius, s.packing_fraction, s.aspect, s.seed)
+    load0 = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    sim = Simulation(cfg, pos, box, warn=lambda *a: None)
+    p_ext = pressure_program(cfg, sim.model.pull_off)[0]
+    sim.set_servo(p_ext, rate_cap(p_ext, sim.model.mass, cfg.controller.max_inertial_number))
+    sim.run(warm)
+    start_up = time.perf_counter() - t0
+    pairs0, r0 = int(sim.nl.npairs[None]), sim.nl.rebuilds
+    t = time.perf_counter()
+    sim.run(steps)
+    per_step = (time.perf_counter() - t) / steps
+    pairs = 0.5 * (pairs0 + int(sim.nl.npairs[None]))
+    model = cost.load()
+    found = model.step_cost(sim.kernel, threads)
+    at_pairs = found[0].seconds(n, pairs) if found else math.nan
+    at_loose = found[0].seconds(n, cost.PAIRS_PER_DISC["loose"] * n) if found else math.nan
+    return {"what": "estimate", "n": n, "threads": threads, "kernel": sim.kernel, "arch": arch,
+            "steps": steps, "warm_steps": warm, "start_up_s": start_up,
+            "us_per_step_measured": per_step * 1e6, "us_per_step_model": at_pairs * 1e6,
+            "us_per_step_estimate": at_loose * 1e6, "ratio_to_model": per_step / at_pairs,
+            "ratio_to_estimate": per_step / at_loose, "pairs_per_disc": pairs / n,
+            "rebuilds_per_1000_steps": 1000 * (sim.nl.rebuilds - r0) / steps,
+            "cost_model": model.measured_on, "machine": machine(), "load_before": load0,
+            "load_after": os.getloadavg()[0]}
+
+
 def _print(rows: list[dict], as_json: bool):
     for r in rows:
         if as_json:
@@ -125,6 +173,13 @@ def _print(rows: list[dict], as_json: bool):
             print(bench_cells.format_row(r))
         elif r["what"] == "render":
             print(bench_render.format_row(r))
+        elif r["what"] == "estimate":
+            print(f"estimate n={r['n']} threads={r['threads']} kernel={r['kernel']}: "
+                  f"{r['us_per_step_measured']:.1f} us/step measured over {r['steps']} steps "
+                  f"({r['pairs_per_disc']:.2f} listed pairs per disc), model "
+                  f"{r['us_per_step_model']:.1f} (ratio {r['ratio_to_model']:.2f}), estimate "
+                  f"{r['us_per_step_estimate']:.1f} (ratio {r['ratio_to_estimate']:.2f}); start-up "
+                  f"{r['start_up_s']:.1f} s, load {r['load_before']:.1f}/{r['load_after']:.1f}")
         elif r["what"] == "cost":
             print(f"cost {r['kernel']} threads={r['threads']}: {r['overhead_s'] * 1e6:.2f} us/step "
                   f"+ {r['per_disc_s'] * 1e9:.2f} ns/disc + {r['per_pair_s'] * 1e9:.2f} ns/pair")
@@ -156,6 +211,9 @@ def bench_command(args) -> int:
             rows += bench_engine(state, threads, steps, arch=args.arch, kernels=kernels)
             if what == "lammps":
                 rows += bench_lammps(state, ranks=threads, steps=steps)
+    if what == "estimate":
+        rows += [check_estimate(n, th, k, args.steps, args.arch)
+                 for n in (SCALING_N if args.scaling else args.n) for th in threads for k in kernels]
     if what in ("cells", "all"):
         rows += bench_cells.bench_cells()
     if what in ("render", "all"):
