@@ -112,7 +112,7 @@ def test_small_runs_are_not_promised_the_big_run_speed():
 
 
 def test_calibrate_writes_a_model_the_estimate_reads(tmp_path, monkeypatch):
-    monkeypatch.setattr(bench, "CALIBRATION_N", (60, 120))
+    monkeypatch.setattr(bench, "CALIBRATION_N", (60, 120))  # read when calibrate() runs
     path = tmp_path / "cost.json"
     args = argparse.Namespace(what="engine", threads=[1], kernel="serial", calibrate=str(path),
                               arch="cpu", steps=20, relax=100, n=[9000], scaling=False, json=True)

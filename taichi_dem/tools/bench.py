@@ -26,6 +26,7 @@ import json
 import math
 import os
 import platform
+import sys
 import time
 
 import numpy as np
@@ -100,14 +101,17 @@ def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch
 
 
 def calibrate(threads, kernels, arch: str = "cpu", steps: int = 2000, relax: int = 20000,
-              sizes=CALIBRATION_N) -> tuple[list[dict], cost.CostModel]:
-    """Bench rows of both scenes at ``sizes`` and the step cost model fitted to them."""
+              sizes=None, emit=lambda rows: None) -> tuple[list[dict], cost.CostModel]:
+    """Bench rows of both scenes at ``sizes`` (default :data:`CALIBRATION_N`) and the step cost
+    model fitted to them; ``emit`` gets the rows of each N as they are measured."""
     rows = []
     for scene in ("dense", "loose"):
-        for n in sizes:
+        for n in sizes or CALIBRATION_N:
             s, r = scaled_steps(n, steps, relax)
             state = relaxed_scene(n, r, arch, scene=scene).state()
-            rows += bench_engine(state, threads, s, arch=arch, kernels=kernels, scene=scene)
+            new = bench_engine(state, threads, s, arch=arch, kernels=kernels, scene=scene)
+            emit(new)
+            rows += new
     return rows, cost.fit(rows, f"{machine()}, {time.strftime('%Y-%m-%d')}")
 
 
@@ -194,29 +198,33 @@ def _print(rows: list[dict], as_json: bool):
 
 
 def bench_command(args) -> int:
-    rows: list[dict] = []
+    """Run what ``args`` ask for, printing each row as soon as it is measured."""
     what = args.what
     threads = tuple(args.threads) if args.threads else (1, 2)
     kernels = cost.KERNELS if args.kernel == "all" else (args.kernel,)
+    sizes = SCALING_N if args.scaling else args.n
+
+    def emit(rows):
+        _print(rows, args.json)
+        sys.stdout.flush()
+
     if args.calibrate is not None:
-        cal_rows, model = calibrate(threads, kernels, args.arch, args.steps, args.relax)
+        _, model = calibrate(threads, kernels, args.arch, args.steps, args.relax, emit=emit)
         path = args.calibrate or cost.default_path()
         atomic_write_bytes(path, (json.dumps(model.to_json(), indent=1) + "\n").encode())
-        rows += cal_rows + [{"what": "cost", **c, "file": str(path)}
-                            for c in model.to_json()["costs"]]
+        emit([{"what": "cost", **c, "file": str(path)} for c in model.to_json()["costs"]])
     elif what in ("engine", "all", "lammps"):
-        for n in (SCALING_N if args.scaling else args.n):
+        for n in sizes:
             steps, relax = scaled_steps(n, args.steps, args.relax) if args.scaling else (args.steps, args.relax)
             state = relaxed_scene(n, relax, args.arch).state()
-            rows += bench_engine(state, threads, steps, arch=args.arch, kernels=kernels)
+            emit(bench_engine(state, threads, steps, arch=args.arch, kernels=kernels))
             if what == "lammps":
-                rows += bench_lammps(state, ranks=threads, steps=steps)
+                emit(bench_lammps(state, ranks=threads, steps=steps))
     if what == "estimate":
-        rows += [check_estimate(n, th, k, args.steps, args.arch)
-                 for n in (SCALING_N if args.scaling else args.n) for th in threads for k in kernels]
+        for n in sizes:
+            emit([check_estimate(n, th, k, args.steps, args.arch) for th in threads for k in kernels])
     if what in ("cells", "all"):
-        rows += bench_cells.bench_cells()
+        emit(bench_cells.bench_cells())
     if what in ("render", "all"):
-        rows += bench_render.bench_render()
-    _print(rows, args.json)
+        emit(bench_render.bench_render())
     return 0
