@@ -56,7 +56,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--no-render", action="store_true", help="skip frames and figures")
 
     b = sub.add_parser("bench", help="engine benchmark on a dense cohesive packing")
-    b.add_argument("--n", type=_count(2), default=9000, help="number of discs")
+    b.add_argument("--n", type=_count(2), nargs="+", default=[9000], help="numbers of discs")
     b.add_argument("--threads", type=_count(1), nargs="*", default=None,
                    help="thread counts (default 1 2)")
     b.add_argument("--steps", type=_count(1), default=2000, help="timed steps per measurement")
@@ -64,10 +64,18 @@ def _parser() -> argparse.ArgumentParser:
                    help="untimed relaxation steps of the scene")
     b.add_argument("--json", action="store_true", help="one JSON object per measurement")
     b.add_argument("--arch", default="cpu")
-    b.add_argument("--kernel", choices=["auto", "serial", "parallel", "both"], default="auto",
-                   help="step kernel (backend.kernel); both = serial and parallel rows")
-    b.add_argument("--what", choices=["engine", "cells", "render", "lammps", "all"], default="engine",
-                   help="lammps: the same scene in LAMMPS (lmp on the PATH), --threads = MPI ranks")
+    b.add_argument("--kernel", choices=["auto", "serial", "parallel", "persistent", "all"],
+                   default="auto", help="step kernel (backend.kernel); all = a row for each")
+    b.add_argument("--scaling", action="store_true",
+                   help="N = 2000 ... 144000 (steps and relaxation scaled with N) instead of --n")
+    b.add_argument("--calibrate", nargs="?", const="", default=None, metavar="FILE",
+                   help="fit the step cost model of the run-time estimate on both scenes and "
+                   "write it to FILE (default $TAICHI_DEM_COST_FILE or "
+                   "~/.cache/taichi-dem/step_cost.json)")
+    b.add_argument("--what", choices=["engine", "cells", "render", "lammps", "estimate", "all"],
+                   default="engine", help="lammps: the same scene in LAMMPS (lmp on the PATH), "
+                   "--threads = MPI ranks; estimate: the run-time estimate against the first "
+                   "load step run for --steps steps")
 
     s = sub.add_parser("summary", help="per-load-step table of a run file")
     s.add_argument("run_file")

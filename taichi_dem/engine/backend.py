@@ -1,18 +1,26 @@
 """Taichi initialisation, done explicitly (never at import).
 
 ``init`` may be called again with the same settings (no-op) or with new ones (Taichi is reset,
-so every Simulation built before becomes invalid).
+so every Simulation built before becomes invalid). Asking for an arch this machine does not
+have is an error (:class:`ArchUnavailable`), not Taichi's silent fall-back to the CPU.
 """
 
 from __future__ import annotations
 
 import taichi as ti
+from taichi.lang import impl
 
 _current: tuple | None = None
 
 
+class ArchUnavailable(ValueError):
+    """backend.arch names a device this machine does not have."""
+
+
 def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: bool = False) -> None:
-    """Initialise Taichi: arch "cpu" | "cuda" | "vulkan" | "gpu", CPU thread count, f64 | f32."""
+    """Initialise Taichi: arch "cpu" | "cuda" | "vulkan" | "gpu" (any GPU backend), CPU thread
+    count, f64 | f32. Raises :class:`ArchUnavailable` (and leaves Taichi uninitialised) when
+    Taichi would run a GPU arch on the CPU because the device or driver is missing."""
     global _current
     key = (arch, threads, precision, debug)
     if _current == key:
@@ -27,25 +35,20 @@ def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: 
                   log_level=ti.WARN, offline_cache=True)
     if arch == "cpu":
         kwargs["cpu_max_num_threads"] = threads
+    _current = None
     ti.init(**kwargs)
+    used = impl.current_cfg().arch
+    if arch != "cpu" and used in (ti.x64, ti.arm64):
+        ti.reset()
+        raise ArchUnavailable(
+            f"backend.arch = {arch!r}: Taichi finds no {'GPU' if arch == 'gpu' else arch} device "
+            "or driver on this machine and would run on the CPU instead; use arch = 'cpu' (with "
+            "backend.threads) or a machine that has the device")
     _current = key
 
 
 def init_from_config(cfg) -> None:
     init(cfg.backend.arch, cfg.backend.threads, cfg.numerics.precision)
-
-
-# Below this many discs the serial multi-step kernel beats the per-step parallel kernel on the
-# CPU whatever the thread count: each parallel loop costs ~50-150 us of thread-pool dispatch here
-# (README "Benchmark"; `taichi-dem bench --kernel parallel`).
-PARALLEL_MIN_N = 50_000
-
-
-def serial_kernel(backend_cfg, n: int) -> bool:
-    """Whether a Simulation of n discs runs the serial multi-step kernel (config [backend])."""
-    if backend_cfg.kernel != "auto":
-        return backend_cfg.kernel == "serial"
-    return backend_cfg.arch == "cpu" and (backend_cfg.threads == 1 or n < PARALLEL_MIN_N)
 
 
 # Taichi keys compiled template kernels by the identity of their object arguments (a weak

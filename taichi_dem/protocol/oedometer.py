@@ -34,7 +34,7 @@ from taichi_dem.analysis.union_area import void_ratio_union
 from taichi_dem.engine.controller import rate_cap
 from taichi_dem.engine.model import build_model
 from taichi_dem.pictures.render import FrameWriter
-from taichi_dem.protocol.estimate import RUN_SPEED, estimate_run
+from taichi_dem.protocol.estimate import estimate_run
 from taichi_dem.protocol.hold import HoldCriteria, balance_columns, describe, hold_test
 from taichi_dem.protocol.initial import random_loose, thermal_velocities
 from taichi_dem.protocol.program import pressure_program
@@ -115,7 +115,7 @@ class Oedometer:
         self.out.mkdir(parents=True, exist_ok=True)
         self.progress = Progress(self.out / "log.txt", self.quiet)
         if self.resume_from is None:
-            self.progress.event(estimate_run(self.cfg, particle_steps_per_s=RUN_SPEED)["message"])
+            self.progress.event(estimate_run(self.cfg)["message"])
         snap = self.resume_from
         # the cell grid depends only on the current box (Simulation.max_cells comes from N), so a
         # resumed run can be built directly from its snapshot and still match bit for bit

@@ -39,7 +39,7 @@ from taichi_dem import exitcodes
 from taichi_dem.analysis.run_cells import write_run_cells
 from taichi_dem import config as config_mod
 from taichi_dem.engine.model import build_model
-from taichi_dem.protocol.estimate import RUN_SPEED, estimate_run
+from taichi_dem.protocol.estimate import estimate_run
 from taichi_dem.protocol.program import pressure_program
 from taichi_dem.protocol.progress import Progress
 from taichi_dem.protocol.resume import resume_config
@@ -198,7 +198,7 @@ class Manifest:
 
 # ----------------------------------------------------------------------------- the command
 def _estimates(sweep: Sweep) -> dict[str, dict]:
-    return {r.name: estimate_run(r.config, particle_steps_per_s=RUN_SPEED) for r in sweep.runs}
+    return {r.name: estimate_run(r.config) for r in sweep.runs}
 
 
 def _duration(s: float) -> str:
@@ -225,7 +225,7 @@ def dry_run(sweep: Sweep, out: Path, workers: int, as_json: bool, stdout) -> int
                   f"{_duration(est[r.name]['seconds'])}" for r in sweep.runs]
         todo = sum(est[r.name]["seconds"] for r in sweep.runs if states[r.name] != "done")
         lines.append(f"to do: {sum(s != 'done' for s in states.values())} runs, ~{_duration(todo)} "
-                     f"of one core at {RUN_SPEED:.3g} particle-steps/s, ~{_duration(todo / workers)} "
+                     f"of one core (the measured step cost of each run's kernel), ~{_duration(todo / workers)} "
                      f"on {workers} workers (a-priori estimate, good to a factor ~2)")
     print("\n".join(lines), file=stdout)
     return exitcodes.OK
