@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from taichi_dem.analysis import packings as P
-from taichi_dem.analysis.cells import cell_polygons, find_cells, mean_order_of_z, polygon_shape
+from taichi_dem.analysis.cells import cell_polygons, find_cells, mean_order_of_z, polygon_shape, prune
 
 SHIFT = (0.37, 1.91)   # moves discs across the periodic boundary
 
@@ -177,7 +177,8 @@ def test_non_percolating_strip_detected():
 
 
 def test_contractible_patch_outer_face_and_networkx():
-    nx = pytest.importorskip("networkx")
+    import networkx as nx  # test extra; heavy, so imported here
+
     x, box, pairs, r = P.loose_packing(400, seed=7)
     big = box * 3.0                    # a patch far from the boundaries: plane graph
     # keep contacts that do not cross the original boundary
@@ -189,7 +190,6 @@ def test_contractible_patch_outer_face_and_networkx():
     # same rotation system through networkx: identical face sizes
     g = nx.PlanarEmbedding()
     main = np.flatnonzero(res.main_component)
-    from taichi_dem.analysis.cells import prune
     pk = pairs[inner][prune(pairs[inner], len(x))]
     pk = pk[res.main_component[pk[:, 0]]]
     for v in main:
@@ -210,7 +210,7 @@ def test_contractible_patch_outer_face_and_networkx():
             sizes.append(len(f))
     assert len(sizes) == res.F
     ours = sorted(res.order.tolist() + [2 * res.E - res.order.sum()])
-    assert sorted(sizes) == ours or sorted(sizes) == sorted(ours)
+    assert sorted(sizes) == ours
     ok, emb = nx.check_planarity(nx.Graph([tuple(p) for p in pk]))
     assert ok
 
