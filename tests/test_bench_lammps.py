@@ -6,11 +6,11 @@ import shutil
 import numpy as np
 import pytest
 
+import _eq1 as eq1
 from taichi_dem.tools import bench_lammps
 from taichi_dem.tools.scenes import relaxed_scene
 from taichi_dem import config
 from taichi_dem.engine import model
-from taichi_dem.engine.forces import dlvo_force_np
 from taichi_dem.state import State
 
 CFG = config.Config()
@@ -48,10 +48,15 @@ def test_inputs_hold_the_scene_and_the_laws(tmp_path):
     r, energy, force = rows[:, 1], rows[:, 2], rows[:, 3]
     assert r[0] == R and r[-1] == pytest.approx(2 * R + MD.h_cut, rel=1e-15)
     assert np.allclose(np.diff(r), MD.h_cut / MD.dlvo_table, rtol=1e-9)  # our table's spacing
-    np.testing.assert_allclose(force, dlvo_force_np(r - 2 * R, MD.vdw, MD.edl, MD.kappa, MD.a_c,
-                                                    MD.h_on, MD.h_cut), rtol=1e-12, atol=0)
-    assert np.all(force[r <= 2 * R] == -MD.pull_off)  # the cap below contact
-    assert energy[-1] == 0 and np.all(np.diff(energy[r >= 2 * R]) > -1e-30)
+    # eq. 1 from the Table 1 parameters (tests/_eq1.py), not the writer's own force law
+    np.testing.assert_allclose(force, eq1.force(r - 2 * R, CFG.physics), rtol=1e-12,
+                               atol=1e-15 * MD.pull_off)
+    assert np.all(force[r <= 2 * R] == force[0])  # the cap below contact
+    # the energy column is the work of that force out to the cutoff (adaptive quadrature of
+    # eq. 1; the writer's trapezoid rule on the table spacing is measured 4.5e-5 off near contact)
+    pick = np.linspace(0, samples - 1, 40).astype(int)
+    want = np.array([eq1.energy(h, CFG.physics) for h in r[pick] - 2 * R])
+    np.testing.assert_allclose(energy[pick], want, rtol=1e-4, atol=1e-9 * MD.adhesion_energy)
     # the Hookean model: Kn, Kt, gamma = c / m_eff with m_eff = m / 2, mu, dampflag 1
     text = (tmp_path / "in.bench").read_text()
     m_eff = MD.mass / 2

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import taichi as ti
 
+import _eq1 as eq1
 from taichi_dem import config
 from taichi_dem.engine import controller
 from taichi_dem.engine import forces
@@ -92,6 +93,16 @@ def test_dlvo_is_minus_derivative_of_eq1():
     assert np.all(f < 0)  # net attraction at every gap: no barrier
 
 
+def test_dlvo_force_equals_eq1_from_table1():
+    """The whole law (cap, eq. 1, switch, zero beyond the cutoff) against eq. 1 differentiated
+    from the paper's parameters (tests/_eq1.py), in numpy and in the Taichi function."""
+    h = np.concatenate([np.linspace(-0.3 * R, 1.2 * MODEL.h_cut, 2001), [MODEL.h_on, MODEL.h_cut]])
+    want = eq1.force(h, config.Config().physics)
+    tol = dict(rtol=1e-12, atol=1e-15 * MODEL.pull_off)  # atol: the switch's cancellation at h_cut
+    np.testing.assert_allclose(forces.dlvo_force_np(h, *DL), want, **tol)
+    np.testing.assert_allclose(dlvo_ti(h), want, **tol)
+
+
 def test_dlvo_energy_is_potential_of_force():
     h = np.linspace(-0.2 * R, MODEL.h_cut, 23)[1:-1]
     eps = 1e-6 * R
@@ -99,12 +110,24 @@ def test_dlvo_energy_is_potential_of_force():
         up = forces.dlvo_energy_np(x + eps, *DL, n=20001)
         dn = forces.dlvo_energy_np(x - eps, *DL, n=20001)
         assert -(up - dn) / (2 * eps) == pytest.approx(float(forces.dlvo_force_np(x, *DL)), rel=1e-4)
-    assert forces.dlvo_energy_np(MODEL.h_cut, *DL) == 0.0
+    # its value: eq. 1 integrated by quadrature from the Table 1 parameters (tests/_eq1.py),
+    # also just inside the cutoff, where it must vanish continuously
+    phys = config.Config().physics
+    for x in (*h[::4], MODEL.h_cut * (1 - 1e-3)):
+        assert forces.dlvo_energy_np(x, *DL, n=20001) == pytest.approx(eq1.energy(x, phys), rel=1e-6)
+    # the adhesion energy: pull a pair at rest at delta0 apart, -U(0) + F0 delta0 / 2
+    f0 = -float(eq1.force(0.0, phys))
+    assert MODEL.adhesion_energy == pytest.approx(-eq1.energy(0.0, phys) + f0**2 / (2 * phys.kn),
+                                                  rel=1e-6)
 
 
 def test_dlvo_continuity_cap_and_cutoff():
     f0 = float(forces.dlvo_force_np(0.0, *DL))
-    assert f0 == pytest.approx(-MODEL.pull_off, rel=1e-15)
+    # the pull-off force F0 is eq. 1 at g = a_c, from the Table 1 parameters (tests/_eq1.py)
+    want = float(eq1.force(0.0, config.Config().physics))
+    assert want == pytest.approx(-3.31e-11, rel=2e-3)
+    assert f0 == pytest.approx(want, rel=1e-12)
+    assert MODEL.pull_off == pytest.approx(-want, rel=1e-12)
     tiny = 1e-9 * R
     # continuous at contact and constant (the cap) for h < 0
     assert float(forces.dlvo_force_np(-tiny, *DL)) == f0
