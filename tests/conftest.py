@@ -1,4 +1,6 @@
-"""Shared fixtures of the engine tests: Taichi on the CPU (1 thread, f64), initialised once.
+"""Shared fixtures of the engine tests: Taichi on the CPU (1 thread, f64), initialised once,
+and Simulations shared by several test files (each new Simulation compiles its kernels: 10-20 s
+here), into which every test loads its own state with ``set_state``.
 
 ``taichi_dem.engine.backend.init`` with other settings resets Taichi and invalidates every Simulation
 built before, so tests that need other thread counts or precision run in a subprocess
@@ -10,7 +12,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from taichi_dem import config
 from taichi_dem.engine import backend
+from taichi_dem.engine.simulation import Simulation
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -42,3 +46,27 @@ def _random_discs(n, box, radius, min_dist, rng, max_tries=200_000):
 def random_discs():
     """random_discs(n, box, radius, min_dist, rng) -> (n, 2) positions (random sequential addition)."""
     return _random_discs
+
+
+@pytest.fixture(scope="session")
+def sim_full(taichi_cpu):
+    """The default model (DLVO, tangential contact, rotation): 3 discs in a 20 R box (discs 0, 1
+    touching, disc 2 out of their range)."""
+    R = config.Config().physics.radius
+    x = np.array([[5 * R, 10 * R], [7 * R, 10 * R], [15 * R, 3 * R]])
+    return Simulation(config.Config(), x, np.array([20 * R, 20 * R]), warn=lambda *a: None)
+
+
+@pytest.fixture(scope="session")
+def packing(taichi_cpu):
+    """(sim, x, v, w, box): 40 discs of the default model placed at random (packing fraction 0.45,
+    surface gaps >= -0.03 R) with random velocities (a net drift) and spins."""
+    n = 40
+    R = config.Config().physics.radius
+    rng = np.random.default_rng(2024)
+    side = np.sqrt(n * np.pi * R**2 / 0.45)
+    box = np.array([side, side])
+    x = _random_discs(n, box, R, 1.97 * R, rng)
+    v = rng.normal(0, 2e-4, (n, 2)) + [1e-4, -5e-5]  # net drift: momentum not zero
+    w = rng.normal(0, 1e4, n)
+    return Simulation(config.Config(), x, box, v, w, warn=lambda *a: None), x, v, w, box

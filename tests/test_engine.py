@@ -8,10 +8,12 @@ import math
 import numpy as np
 import pytest
 
+import _pair_laws as pair_laws
 from taichi_dem import config
 from taichi_dem.engine import forces
 from taichi_dem.engine import model
 from taichi_dem.engine.simulation import Simulation, SimulationError, fresh_state
+from taichi_dem.geometry import minimum_image, unit_tangent
 
 QUIET = dict(warn=lambda *a: None)
 BASE = config.Config()
@@ -104,12 +106,7 @@ def test_dlvo_and_tangential_compiled_out(sim_plain):
 
 
 # ---- adhesive pair at rest, friction, stress (default model: DLVO + tangential + rotation) ------
-FAR = [15 * R, 3 * R]  # third disc, out of range of the pair
-
-
-@pytest.fixture(scope="module")
-def sim_full():
-    return make(BASE, [[5 * R, 10 * R], [7 * R, 10 * R], FAR])
+FAR = [15 * R, 3 * R]  # third disc, out of range of the pair (as in conftest.sim_full)
 
 
 def test_adhesive_pair_settles_at_delta0(sim_full):
@@ -185,33 +182,6 @@ def test_friction_mu10_sticks_where_mu05_slides():
     assert np.max(np.abs(ft) / fn) > 0.5  # above what mu = 0.5 would allow: it sticks
 
 
-def _numpy_pair_forces(md, x, v, w, box):
-    """Pair forces of all pairs within r_cut at a state, hist_dt = 0 (as after set_state)."""
-    rows = []
-    n = len(x)
-    table = forces.dlvo_table_np(md.dlvo_table, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut)
-    for i in range(n):
-        for j in range(i + 1, n):
-            d = x[j] - x[i]
-            d -= box * np.round(d / box)
-            r = np.linalg.norm(d)
-            h = r - 2 * R
-            if h >= md.h_cut:
-                continue
-            nrm = d / r
-            t = np.array([-nrm[1], nrm[0]])
-            fn = float(forces.dlvo_force_tabulated_np(h, table, md.h_cut))
-            ft = 0.0
-            if h < 0:
-                vrel = v[j] - v[i]
-                fc = float(forces.normal_contact_force_np(-h, vrel @ nrm, md.kn, md.cn))
-                fn += fc
-                vt = vrel @ t - R * (w[i] + w[j])
-                ft = float(forces.tangential_force_np(0.0, vt, 0.0, fc, md.ks, md.cs, md.mu)[0])
-            rows.append((i, j, d, fn, ft, -fn * nrm + ft * t))
-    return rows
-
-
 def _hand_made():
     x0 = np.array([5 * R, 10 * R])
     x1 = x0 + [2 * R - 0.05 * R, 0]
@@ -227,7 +197,7 @@ def test_stress_tensor_and_contacts_of_hand_made_configuration(sim_full):
     md = sim_full.model
     x, v, w = _hand_made()
     sim_full.set_state(fresh_state(x, BOX, v, w))
-    rows = _numpy_pair_forces(md, x, v, w, BOX)
+    rows = pair_laws.pair_forces(md, x, v, w, BOX)
     assert [(i, j) for i, j, *_ in rows] == [(0, 1), (0, 2), (1, 2)]  # 1-2: DLVO only
     area = L * L
     sigma = np.zeros((2, 2))
@@ -271,36 +241,37 @@ def test_stress_tensor_and_contacts_of_hand_made_configuration(sim_full):
 
 
 def test_state_round_trip_with_history(sim_full):
-    """set_state(state()) including the tangential history reproduces the forces."""
+    """set_state(state()) including the tangential history reproduces the forces: those of the
+    numpy pair laws at the stored state with the stored spring stretch (set_state evaluates them
+    without advancing the history), pair by pair and summed per disc."""
+    md = sim_full.model
     _pair_at_delta0(sim_full, 1e-5)
-    sim_full.run(7)
+    sim_full.run(40)
     st = sim_full.state()
-    assert len(st.history_pairs) == 1
-    f_before = sim_full.contacts()
+    assert st.history_pairs.tolist() == [[0, 1]]
     sim_full.set_state(st)
     h = sim_full.history()
     np.testing.assert_array_equal(h[0], st.history_pairs)
     np.testing.assert_allclose(h[1], st.history_displacement, rtol=1e-12)
-    assert sim_full.contacts().tangential_force[0] != 0
-    assert np.sign(sim_full.contacts().tangential_force[0]) == np.sign(f_before.tangential_force[0])
+    d = minimum_image(st.position[1:2] - st.position[:1], st.box)
+    xi = float(st.history_displacement[0] @ unit_tangent(d)[0])  # the scalar stretch along t
+    rows = pair_laws.pair_forces(md, st.position, st.velocity, st.angular_velocity, st.box,
+                              stretch={(0, 1): xi})
+    (i, j, _, fn, ft, f), = rows
+    assert abs(md.ks * xi) > 0.5 * abs(ft)  # the spring, not the dashpot, carries the force
+    c = sim_full.contacts()
+    assert c.normal_force[0] == pytest.approx(fn, rel=1e-10)
+    assert c.tangential_force[0] == pytest.approx(ft, rel=1e-10)
+    F = np.zeros((3, 2))
+    F[0], F[1] = f, -f
+    pid = sim_full.particle_id.to_numpy()
+    np.testing.assert_allclose(sim_full.force.to_numpy()[np.argsort(pid)], F, rtol=1e-10,
+                               atol=1e-12 * np.abs(F).max())
+    np.testing.assert_allclose(sim_full.torque.to_numpy()[np.argsort(pid)], [R * ft, R * ft, 0.0],
+                               rtol=1e-10)
 
 
-# ---- Newton's third law and momentum in a random periodic packing -------------------------------
-NPACK = 40
-
-
-@pytest.fixture(scope="module")
-def packing(random_discs):
-    rng = np.random.default_rng(2024)
-    side = math.sqrt(NPACK * math.pi * R**2 / 0.45)
-    box = np.array([side, side])
-    x = random_discs(NPACK, box, R, 1.97 * R, rng)
-    v = rng.normal(0, 2e-4, (NPACK, 2)) + [1e-4, -5e-5]  # net drift: momentum not zero
-    w = rng.normal(0, 1e4, NPACK)
-    sim = Simulation(BASE, x, box, v, w, **QUIET)
-    return sim, x, v, w, box
-
-
+# ---- Newton's third law and momentum in a random periodic packing (conftest.packing) ----------
 def test_newton_third_law_and_momentum(packing):
     sim, x, v, w, box = packing
     sim.set_state(fresh_state(x, box, v, w))
@@ -315,7 +286,6 @@ def test_newton_third_law_and_momentum(packing):
         fscale = np.abs(F).sum()
         assert fscale > 0
         assert np.all(np.abs(F.sum(axis=0)) <= 1e-13 * fscale)
-        k = int(sim.nl.npairs[None])
         p = md.mass * sim.state().velocity.sum(axis=0)
         np.testing.assert_allclose(p, p0, rtol=0, atol=1e-12 * pscale)
         touched = max(touched, len(sim.contacts().pairs))
