@@ -42,7 +42,8 @@ class State:
     motion is not included); angular_velocity (N,) rad/s; box (2,) m; rate (2,) 1/s, the box
     strain rate dL/(L dt) per axis; step (global step count); time s; history_pairs (H, 2)
     original disc ids i < j and history_displacement (H, 2) m, the tangential spring stretch
-    vector xi t of each contact that carries one.
+    vector xi t of each contact that carries one (t = (-n_y, n_x), n the unit branch i -> j, as
+    in :class:`Contacts`; the scalar xi does not depend on the order of the pair).
     """
 
     position: np.ndarray

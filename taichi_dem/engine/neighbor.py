@@ -311,11 +311,12 @@ class NeighborList:
             ob = self.old_of_new[pb.pair_j[k]]
             lo = ti.min(oa, ob)
             hi = ti.max(oa, ob)
-            sign = 1.0 if oa < ob else -1.0  # the stretch is along t, which flips with the pair
+            # no sign change when the sort reverses the pair: reversing flips n and t, and the
+            # slip velocity and the force on the first disc along its t are unchanged
             xi = 0.0
             for s in range(self.old_start[lo], self.old_start[lo + 1]):
                 if pb.old_j[s] == hi:
-                    xi = sign * pb.old_xi[s]
+                    xi = pb.old_xi[s]
             pb.xi[k] = xi
         # pad the list to whole blocks with a dummy pair (0, 1): computed, never read
         npairs = self.npairs[None]

@@ -270,8 +270,7 @@ class Simulation:
         i, j, d, _, xi = self._pair_arrays()
         keep = xi != 0
         i, j, xi, d = i[keep], j[keep], xi[keep], d[keep]
-        swap = i > j  # reversing the pair flips the branch and t: xi t is unchanged
-        xi = np.where(swap, -xi, xi)
+        swap = i > j  # reversing the pair flips the branch and t, not the scalar stretch
         d = np.where(swap[:, None], -d, d)
         i, j = np.minimum(i, j), np.maximum(i, j)
         order = np.lexsort((j, i))
@@ -291,9 +290,8 @@ class Simulation:
         n = d / np.sqrt(r2)[:, None]
         fn = -np.einsum("ij,ij->i", f, n)  # the force on i is -fn n + ft t
         ft = f[:, 1] * n[:, 0] - f[:, 0] * n[:, 1]
-        swap = i > j  # reversing the pair flips the branch and t, not the normal force
+        swap = i > j  # reversing the pair flips the branch and t, not fn or ft (f -> -f, t -> -t)
         d = np.where(swap[:, None], -d, d)
-        ft = np.where(swap, -ft, ft)
         i, j = np.minimum(i, j), np.maximum(i, j)
         order = np.lexsort((j, i))
         return Contacts(np.stack([i, j], 1)[order], fn[order], ft[order], d[order])
