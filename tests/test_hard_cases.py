@@ -14,6 +14,7 @@ from taichi_dem.engine.controller import rate_cap
 from taichi_dem.protocol.estimate import estimate_run
 from taichi_dem.protocol.initial import random_loose
 from taichi_dem.engine.simulation import Simulation, SimulationError, fresh_state
+from taichi_dem.geometry import minimum_image
 
 QUIET = dict(warn=lambda *a: None)
 BASE = config.Config()
@@ -60,9 +61,13 @@ def test_mu10_compression_no_sliding(mu):
         slid = np.abs(c.tangential_force) / np.maximum(fn_contact, 1e-30)
         ratio_max = max(ratio_max, float(slid.max()) if len(slid) else 0.0)
     assert ke_max < sim.n * 10 * md.adhesion_energy
-    assert ratio_max < 0.5 * mu  # no contact near the Coulomb limit: nothing slides
+    # mu = 10 is in effect: contacts carry tangential forces above their normal force (measured
+    # up to 2 f_n), which mu = 0.5 would cap at 0.5 f_n; none comes near 10 f_n: nothing slides
+    assert 1.0 < ratio_max < 0.5 * mu
     assert len(sim.contacts().pairs) > sim.n  # compressed: a connected packing (z > 2)
-    assert sim.pressure() == pytest.approx(p_ext, rel=0.3)
+    # and it reaches equilibrium at p_ext (measured: calm after ~12,000 more steps)
+    assert sim.run(40_000, stop_when_calm=True) < 40_000
+    assert sim.pressure() == pytest.approx(p_ext, rel=cfg.loading.pressure_tol)
 
 
 # ---- sphere mass with the paper's damping (zeta ~ 800) ----------------------------------------
@@ -193,12 +198,17 @@ def test_dimers_cross_periodic_boundary_thousands_of_times():
     x = np.concatenate([one + [2 * R + 8 * R * i, 3 * R + 8 * R * j] for i in (0, 1) for j in (0, 1)])
     vel = 0.03 * R / md.dt * np.array([1.0, 1.0])
     sim = Simulation(cfg, x, box, np.tile(vel, (8, 1)), **QUIET)
-    sim.run(60_000)
+    crossings, last = 0, x
+    for _ in range(600):  # 3 R per call: a jump of more than half the box is a wrap
+        sim.run(100)
+        now = sim.state().position
+        crossings += int(np.sum(np.abs(now - last) > box / 2))
+        last = now
     st = sim.state()
     assert finite_state(sim)
     t = st.time
-    crossings = 8 * vel.sum() * t / box[0]
-    assert crossings > 1500
+    # every disc wraps floor((x0 + v t) / L) times per axis on its straight path
+    assert crossings == int(np.sum(np.floor((x + vel * t) / box))) > 1500
     assert sim.contacts().pairs.tolist() == [[0, 1], [2, 3], [4, 5], [6, 7]]
     np.testing.assert_allclose(overlaps(sim), md.delta0, rtol=1e-6)
     np.testing.assert_allclose(st.velocity, np.tile(vel, (8, 1)), rtol=1e-9)
@@ -218,14 +228,21 @@ def test_gas_momentum_conserved_across_many_crossings(random_discs):
     sim = Simulation(BASE, x, box, v, **QUIET)
     p0 = v.sum(0)
     scale = np.abs(v).sum()
-    for _ in range(10):
-        sim.run(5000)
-        assert finite_state(sim)
+    moved, last = np.zeros_like(x), x  # unwrapped displacements
+    for k in range(500):  # at most 5 R per call (the speed guard): minimum image unwraps
+        sim.run(100)
         st = sim.state()
-        np.testing.assert_allclose(st.velocity.sum(0), p0, rtol=0, atol=1e-10 * scale)
-        assert np.all((st.position >= 0) & (st.position < box))
-    drift = 0.01 * R / md.dt * 50_000 * md.dt
-    assert drift > 30 * box[0]  # the cloud's mean motion crossed the box many times
+        moved += minimum_image(st.position - last, box)
+        last = st.position
+        if k % 50 == 49:
+            assert finite_state(sim)
+            np.testing.assert_allclose(st.velocity.sum(0), p0, rtol=0, atol=1e-10 * scale)
+            assert np.all((st.position >= 0) & (st.position < box))
+    # the centre of mass moves with the conserved momentum, p0 t / (n m), 38 box lengths in x
+    np.testing.assert_allclose(moved.mean(0), p0 / len(x) * st.time, rtol=1e-8)
+    assert moved.mean(0)[0] > 30 * box[0]
+    crossings = np.abs(np.floor((x + moved) / box)).sum()
+    assert crossings > 12 * 30  # every disc wrapped many times
 
 
 # ---- compression at the servo's rate cap -----------------------------------------------------
@@ -292,7 +309,9 @@ def test_dense_start_relaxes_to_target_pressure():
         sim.run(2000)
         assert finite_state(sim)
         assert sim.kinetic_energy() <= energy_bound(sim) + sim.n * md.adhesion_energy
-    assert sim.pressure() == pytest.approx(p_ext, rel=0.3)
+    # equilibrated at p_ext (measured: calm from ~6,000 steps, p within 3e-6 p_ext at 30,000)
+    assert sim.calm >= BASE.loading.window
+    assert sim.pressure() == pytest.approx(p_ext, rel=1e-3)
     assert sim.void_ratio() < e0  # compressed a little further
     assert overlaps(sim).max() < 0.3 * R
 
