@@ -82,7 +82,8 @@ def _run(args) -> int:
     text = None
     if mode != "resume":
         text = path.read_text()
-        overrides = {k: v for k, v in (("arch", args.arch), ("threads", args.threads)) if v}
+        overrides = {k: v for k, v in (("arch", args.arch), ("threads", args.threads))
+                     if v is not None}  # validated by the config (--threads 0 is an error)
         if overrides:
             cfg = cfg.replace(backend=overrides)
     job = Oedometer(cfg, args.out, mode=mode, quiet=args.quiet, render=not args.no_render,

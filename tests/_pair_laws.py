@@ -14,9 +14,9 @@ from taichi_dem.engine import forces
 
 
 def pair_forces(md, x, v, w, box, rate=(0.0, 0.0), stretch=None):
-    """Forces of every pair closer than the cutoff, as set_state computes them (the tangential
-    history not advanced): rows (i, j, branch d (2,) m, normal force fn N (positive repulsive),
-    tangential force ft N on i along t, force on i (2,) N).
+    """Forces of every pair closer than the cutoff (2R + h_cut, 2R without DLVO), as set_state
+    computes them (the tangential history not advanced): rows (i, j, branch d (2,) m, normal
+    force fn N (positive repulsive), tangential force ft N on i along t, force on i (2,) N).
 
     md: the Model; x, v (N, 2) m, m/s; w (N,) rad/s; box (2,) m; rate (2,) box strain rate 1/s;
     stretch: {(i, j): tangential spring stretch along t (m)} (none: no history).
@@ -24,7 +24,9 @@ def pair_forces(md, x, v, w, box, rate=(0.0, 0.0), stretch=None):
     stretch = stretch or {}
     R = md.radius
     rate = np.asarray(rate, dtype=float)
-    table = forces.dlvo_table_np(md.dlvo_table, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut)
+    if md.dlvo:
+        table = forces.dlvo_table_np(md.dlvo_table, md.vdw, md.edl, md.kappa, md.a_c, md.h_on,
+                                     md.h_cut)
     rows = []
     n = len(x)
     for i in range(n):
@@ -37,7 +39,7 @@ def pair_forces(md, x, v, w, box, rate=(0.0, 0.0), stretch=None):
                 continue
             nrm = d / r
             t = np.array([-nrm[1], nrm[0]])
-            fn = float(forces.dlvo_force_tabulated_np(h, table, md.h_cut))
+            fn = float(forces.dlvo_force_tabulated_np(h, table, md.h_cut)) if md.dlvo else 0.0
             ft = 0.0
             if h < 0:
                 vrel = v[j] - v[i] + rate * d  # peculiar velocities plus the affine part

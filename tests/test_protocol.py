@@ -1,5 +1,6 @@
 """The oedometer protocol (tracker issue 3): servo accuracy, equilibrium detector, load-step table,
-live reading, bitwise resume after SIGKILL, output/file errors, and a rendered run.
+bitwise resume after SIGKILL, output/file errors, and a rendered run (more in
+tests/test_protocol_more.py).
 
 Small scenes (N = 100) so the whole file runs in a few minutes on a loaded 2-core machine.
 
@@ -19,17 +20,18 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import _pair_laws as pair_laws
 from taichi_dem import cli
 from taichi_dem import config as config_mod
 from taichi_dem.engine.controller import rate_cap
 from taichi_dem.protocol.program import pressure_program
 from taichi_dem.engine.model import build_model
+from taichi_dem.geometry import minimum_image, unit_tangent
 from taichi_dem.protocol.oedometer import Oedometer
 from taichi_dem.storage.reader import RunReader
 
@@ -146,6 +148,20 @@ def _fresh_sim(cfg, snap):
     return sim
 
 
+def _numpy_pressure(model, st) -> float:
+    """p = tr(sigma) / 2 (N/m) of a State: pair forces (tests/_pair_laws.py, with the stored
+    tangential stretch) and the kinetic part, in numpy."""
+    pairs, disp = st.history_pairs, st.history_displacement
+    d = minimum_image(st.position[pairs[:, 1]] - st.position[pairs[:, 0]], st.box)
+    xi = np.einsum("ij,ij->i", disp, unit_tangent(d)) if len(pairs) else []
+    stretch = {(int(i), int(j)): float(x) for (i, j), x in zip(pairs, xi)}
+    rows = pair_laws.pair_forces(model, st.position, st.velocity, st.angular_velocity, st.box,
+                                 stretch=stretch)
+    virial = -sum(f @ d for i, j, d, fn, ft, f in rows)  # tr of -f (x) l
+    kinetic = model.mass * np.sum(st.velocity**2)
+    return 0.5 * (virial + kinetic) / (st.box[0] * st.box[1])
+
+
 # ---------------------------------------------------------------------------------- controller
 @pytest.mark.parametrize("name", ["cohesive", "dry"])
 def test_controller_reaches_and_holds_p_ext(name, scenes, reference):
@@ -157,9 +173,15 @@ def test_controller_reaches_and_holds_p_ext(name, scenes, reference):
     assert len(t["index"]) == len(program)
     assert np.array_equal(t["p_ext"], program)
     assert np.all(t["equilibrated"] == 1), t["steps"]
-    err = np.abs(t["p"] - t["p_ext"]) / t["p_ext"]
+    # the pressure of each stored load-step state from the numpy pair laws (not the table's p,
+    # the detector's own measurement): within the tolerance, plus the 1e-4 p of forces taken at
+    # the full-step velocities (module docstring)
+    with RunReader(reference(name) / "run.h5") as r:
+        p_np = np.array([_numpy_pressure(model, r.load_step_snapshot(i).state)
+                         for i in range(len(program))])
+    err = np.abs(p_np - t["p_ext"]) / t["p_ext"]
     print(f"{name}: |p - p_ext| / p_ext at the load steps = {err}")
-    assert np.all(err <= tol)
+    assert np.all(err <= tol + 1e-4)
     if name == "dry":  # the chosen pressure gives overlaps of a few % of R: the largest one is
         # an extreme value of the packing, 0.043-0.053 R at the second step over seeds 4-6
         assert np.all((t["max_overlap_over_R"] > 0.002) & (t["max_overlap_over_R"] < 0.08))
@@ -199,7 +221,9 @@ def test_detector_rejects_a_moving_state(scenes, reference):
     moving = 0
     for _ in range(ld.window // cfg.controller.interval):
         assert sim.run(cfg.controller.interval, stop_when_calm=True) == cfg.controller.interval
-        if sim.kinetic_energy() > ld.kinetic_tol * model.energy_scale * sim.n:
+        st = sim.state(history=False)  # kinetic energy from the state, in numpy
+        ke = 0.5 * (model.mass * np.sum(st.velocity**2) + model.inertia * np.sum(st.angular_velocity**2))
+        if ke > 1.001 * ld.kinetic_tol * model.energy_scale * sim.n:
             moving += 1
             assert sim.calm == 0
     assert moving >= 10
@@ -295,47 +319,7 @@ def test_load_step_table_matches_its_snapshot(name, scenes, reference):
 
 
 # ---------------------------------------------------------------------------------- live reading
-def test_reader_process_reads_while_a_run_writes(scenes, tmp_path):
-    # never equilibrates (window > max_steps): 3 x 60000 steps, snapshots every 2000
-    cfg_path = _write(tmp_path, "live", COHESIVE.replace("window = 500", "window = 1000000")
-                      .replace("max_steps = 200000", "max_steps = 60000")
-                      .replace("P_star = [0.5, 1.0]", "P_star = [0.5, 0.7, 1.0]"))
-    out = tmp_path / "out"
-    run_file = out / "run.h5"
-    writer = subprocess.Popen(CLI + ["run", str(cfg_path), "--out", str(out), "--quiet", "--no-render"],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    reads = []
-    read_snap = [sys.executable, "-c",
-                 "import sys; from taichi_dem.storage.reader import RunReader\n"
-                 "with RunReader(sys.argv[1]) as r:\n"
-                 "    k = r.n_snapshots; r.load_steps()\n"
-                 "    s = r.snapshot(-1) if k else None\n"
-                 "    print(k, s.step if k else 0, s.state.position.shape[0] if k else 0)",
-                 str(run_file)]
-    try:
-        deadline = time.monotonic() + 120
-        while writer.poll() is None and time.monotonic() < deadline:
-            if not run_file.exists():
-                time.sleep(0.2)
-                continue
-            for cmd in (CLI + ["summary", "--json", str(run_file)], read_snap):
-                res = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
-                alive = writer.poll() is None
-                if res.returncode == 0 and alive:
-                    reads.append((cmd[-1] == str(run_file) and cmd is read_snap, res.stdout))
-                else:
-                    assert res.returncode == 0 or not alive, res.stderr
-    finally:
-        if writer.poll() is None:
-            writer.wait(timeout=120)
-    assert writer.returncode == 0, writer.stderr.read()
-    snap_reads = [s for is_snap, s in reads if is_snap and int(s.split()[0]) > 0]
-    assert snap_reads, "no snapshot read while the run was writing"
-    assert any(not is_snap for is_snap, _ in reads), "no summary read while the run was writing"
-    k, step, n = map(int, snap_reads[-1].split())
-    assert k >= 1 and n == 100 and step % 2000 == 0
-    t = _table(out)
-    assert len(t["index"]) == 3 and np.all(t["equilibrated"] == 0)
+# a reader process during a run: tests/test_protocol_more.py (the run pauses for it)
 
 
 # ---------------------------------------------------------------------------------- resume
