@@ -1,6 +1,7 @@
 """Subprocess helper for tests/test_snapshot.py: a live writer, a live reader, a writer to kill.
 
-usage: python _snapshot_worker.py write PATH N_FRAMES SLEEP_S
+usage: python _snapshot_worker.py write PATH N_FRAMES SLEEP_S [G1,G2,...]
+                                  (after frame G_k, waits for a line on stdin)
        python _snapshot_worker.py resume PATH N_FRAMES START
        python _snapshot_worker.py read PATH N_FRAMES TIMEOUT_S
        python _snapshot_worker.py killme PATH N_FRAMES      (writes, leaves a partial frame, waits)
@@ -68,7 +69,7 @@ def same(a: Snapshot, b: Snapshot) -> bool:
 
 
 def write(path: str, n_frames: int, sleep_s: float, mode: str = "new", start: int = 0,
-          progress: bool = False) -> None:
+          progress: bool = False, gates: tuple[int, ...] = ()) -> None:
     with RunWriter(path, CONFIG, TOML, N, NAMES, COLUMNS, mode=mode) as w:
         for k in range(start, start + n_frames):
             w.write_snapshot(make_snapshot(k))
@@ -76,6 +77,8 @@ def write(path: str, n_frames: int, sleep_s: float, mode: str = "new", start: in
                 w.write_load_step(load_row(k // 2, k))
             if progress:
                 print(k + 1, flush=True)
+            if k + 1 in gates:  # a reader has to see this many frames before the next one
+                sys.stdin.readline()
             if sleep_s:
                 time.sleep(sleep_s)
 
@@ -133,7 +136,8 @@ def killme(path: str, n_frames: int) -> None:
 if __name__ == "__main__":
     cmd, path = sys.argv[1], sys.argv[2]
     if cmd == "write":
-        write(path, int(sys.argv[3]), float(sys.argv[4]), progress=True)
+        gates = tuple(int(g) for g in sys.argv[5].split(",")) if len(sys.argv) > 5 else ()
+        write(path, int(sys.argv[3]), float(sys.argv[4]), progress=True, gates=gates)
     elif cmd == "resume":
         write(path, int(sys.argv[3]), 0.0, mode="resume", start=int(sys.argv[4]))
     elif cmd == "read":

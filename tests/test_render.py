@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
+from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
 import pytest
 
+import conftest_figures as CF
 from taichi_dem.pictures import render as R
 from taichi_dem.state import Contacts, State
+from taichi_dem.storage.reader import RunReader
 from taichi_dem.storage.snapshot import Snapshot
 from taichi_dem.tools.bench_render import bench_packing, bench_render
 
@@ -176,6 +181,7 @@ def test_latest_png_never_partial_under_concurrent_reads(tmp_path):
     fw.write("first", snaps[0])
     latest = tmp_path / "frames" / "latest.png"
     stop = threading.Event()
+    done = threading.Condition()
     errors, reads = [], [0]
 
     def reader():
@@ -185,20 +191,26 @@ def test_latest_png_never_partial_under_concurrent_reads(tmp_path):
                     data = fh.read()
                 im = iio.imread(data, extension=".png")
                 assert im.ndim == 3 and im.shape[0] > 300 // 2
-                reads[0] += 1
             except Exception as exc:  # a truncated PNG raises here
                 errors.append(repr(exc))
+            with done:
+                reads[0] += 1
+                done.notify_all()
 
     th = threading.Thread(target=reader)
     th.start()
     try:
         for k in range(40):
+            with done:
+                want = reads[0] + 1
             fw.maybe_write(k, snaps[k % 3])
+            with done:  # at least one read ended after this write began (hang guard only)
+                assert done.wait_for(lambda: reads[0] >= want, timeout=120)
     finally:
         stop.set()
         th.join()
     assert not errors, errors[:3]
-    assert reads[0] > 5
+    assert reads[0] >= 40
 
 
 def test_make_animation_gif(tmp_path, capsys):
@@ -215,6 +227,32 @@ def test_make_animation_gif(tmp_path, capsys):
     except ImportError:
         assert res["mp4"] is None and "MP4 skipped" in capsys.readouterr().err
     assert R.make_animation(tmp_path / "nothing") == {"gif": None, "mp4": None}
+
+
+def test_render_frames_script_draws_every_snapshot(tmp_path):
+    """viz/render_frames.py: one frame per snapshot and per load step, each the frame of that
+    snapshot, and the animation of the periodic frames."""
+    run_path = CF.make_run_file(tmp_path / "run.h5", n_steps=3, n=80, with_cells=False)
+    script = Path(__file__).resolve().parents[1] / "viz" / "render_frames.py"
+    out = tmp_path / "viz"
+    res = subprocess.run([sys.executable, str(script), run_path, "--out", str(out), "--size",
+                          "120"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    frames = out / "frames"
+    with RunReader(run_path) as run:
+        names = [f"frame_{run.snapshot(k).step:09d}.png" for k in range(run.n_snapshots)]
+        names += [f"load_step_{i:02d}.png" for i in range(run.n_load_steps)]
+        assert sorted(os.listdir(frames)) == sorted(names + ["latest.png"])
+        for k in range(run.n_snapshots):
+            snap = run.snapshot(k)
+            want = R.render_snapshot(snap, run.radius, size=120, caption=f"step {snap.step}")
+            np.testing.assert_array_equal(iio.imread(frames / names[k]), want)
+        for i in range(run.n_load_steps):
+            want = R.render_snapshot(run.load_step_snapshot(i), run.radius, size=120,
+                                     caption=f"load_step_{i:02d}")
+            np.testing.assert_array_equal(iio.imread(frames / f"load_step_{i:02d}.png"), want)
+        n = run.n_snapshots
+    assert iio.imread(out / "animation.gif", index=None).shape[0] == n
 
 
 def test_bench_render_small():

@@ -132,19 +132,35 @@ def test_config_round_trip(tmp_path):
 # ------------------------------------------------------------------------------ live + crash
 
 def test_reader_subprocess_sees_growing_consistent_file(tmp_path):
+    """A reader process follows a writer process: every complete frame it sees is the one written,
+    and it sees the file grow, because the writer waits after frames 10, 20 and 30 until the
+    reader has seen them (events, not deadlines: a loaded machine only makes it slower)."""
     p = tmp_path / "run.h5"
-    n_frames = 40
-    writer = subprocess.Popen([sys.executable, WORKER, "write", str(p), str(n_frames), "0.02"],
-                              env=ENV, stdout=subprocess.PIPE, text=True)
-    reader = subprocess.Popen([sys.executable, WORKER, "read", str(p), str(n_frames), "30"],
+    n_frames, gates = 40, [10, 20, 30]
+    writer = subprocess.Popen([sys.executable, WORKER, "write", str(p), str(n_frames), "0.02",
+                               ",".join(map(str, gates))], env=ENV, stdin=subprocess.PIPE,
+                              stdout=subprocess.DEVNULL, text=True)
+    reader = subprocess.Popen([sys.executable, WORKER, "read", str(p), str(n_frames), "600"],
                               env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    out, err = reader.communicate(timeout=60)
-    assert writer.wait(timeout=60) == 0
-    assert reader.returncode == 0, out[-500:] + err[-2000:]
-    seen = [int(x) for x in out.split()]
+    seen = []
+    try:
+        for line in reader.stdout:
+            assert line.strip().isdigit(), line  # "BAD ..." from the reader
+            seen.append(int(line))
+            if gates and seen[-1] == gates[0]:
+                writer.stdin.write("go\n")
+                writer.stdin.flush()
+                gates.pop(0)
+        assert reader.wait(timeout=60) == 0, reader.stderr.read()[-2000:]
+        assert writer.wait(timeout=60) == 0
+    finally:
+        for proc in (writer, reader):
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert not gates, f"the reader never saw the frame counts {gates}: {seen}"
     assert seen == sorted(seen), "frame count went backwards"
-    assert seen[-1] == n_frames
-    assert len({n for n in seen if 0 < n < n_frames}) >= 3, f"reader did not see the file grow: {seen}"
+    assert seen[-1] == n_frames and {10, 20, 30} <= set(seen)
 
 
 def test_kill9_then_resume(tmp_path):
