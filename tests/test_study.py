@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from taichi_dem.tools import study
@@ -30,7 +31,7 @@ def test_settings_vary_one_knob_at_a_time():
 def test_study_quick(tmp_path):
     out = tmp_path / "study"
     proc = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "study", "--quick", "--out",
-                           str(out)], capture_output=True, text=True, timeout=300)
+                           str(out)], capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
     assert "study wall time" in proc.stdout and "defaults justified" in proc.stdout
     with open(out / "study.csv") as f:
@@ -43,11 +44,30 @@ def test_study_quick(tmp_path):
     knobs = {r["knob"] for r in rows}
     assert set(study.KNOBS) <= knobs and {"reference", "default", "seed"} <= knobs
     assert all(r["ok"] == "1" for r in rows)
-    ref = next(r for r in rows if r["role"] == "reference")
-    assert float(ref["err_e"]) == 0.0
     assert all(float(r["total_steps"]) > 0 and float(r["particle_steps_per_s"]) > 0 for r in rows)
-    assert float(next(r for r in rows if r["role"] == "default")["micro_restitution_err"]) >= 0
     data = json.loads((out / "study.json").read_text())
+    # the error columns, recomputed from the per-load-step values of each run: max over the load
+    # steps of |X - X_ref| (|p - p_ref| / p_ext) and of |X(seed 2) - X(default)| for the noise
+    per = data["per_load_step"]
+    ref = per["mu0.5/reference"]
+    seed = per["mu0.5/default_seed2"]
+    dflt = per["mu0.5/default"]
+
+    def err(a, b, q):
+        d = np.abs(np.subtract(a[q], b[q]))
+        return np.max(d / np.asarray(b["p_ext"]) if q == "p" else d)
+
+    for r in rows:
+        for q in ("e", "z", "p"):
+            assert float(r[f"err_{q}"]) == pytest.approx(err(per[r["name"]], ref, q), rel=1e-5,
+                                                         abs=1e-12), (r["name"], q)
+            assert float(r[f"noise_{q}"]) == pytest.approx(err(seed, dflt, q), rel=1e-5), q
+    assert len({r["err_e"] for r in rows}) > 2  # the settings really differ
+    # the two-disc restitution at the default step: 0.1 to 2 % off the analytic coefficient
+    # (tests/test_engine.py measures the same bound); the adhesive overlap settles exactly
+    micro = next(r for r in rows if r["role"] == "default")
+    assert 1e-3 < float(micro["micro_restitution_err"]) < 0.02
+    assert float(micro["micro_delta0_err"]) < 1e-9
     assert len(data["rows"]) == len(rows) and data["meta"]["quick"] is True
     assert data["micro"] and all("restitution_err" in m for m in data["micro"])
     for png in ("pareto_mu0.5.png", "micro.png"):
