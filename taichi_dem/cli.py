@@ -149,7 +149,8 @@ def _run(args) -> int:
     mode = "resume" if args.resume else "overwrite" if args.overwrite else "new"
     path = Path(args.config)
     cfg = config_mod.load(path)  # with --resume: checked against the run's own (protocol.resume)
-    overrides = {k: v for k, v in (("arch", args.arch), ("threads", args.threads)) if v}
+    overrides = {k: v for k, v in (("arch", args.arch), ("threads", args.threads))
+                 if v is not None}  # validated by the config (--threads 0 is an error)
     if overrides:
         cfg = cfg.replace(backend=overrides)
     job = Oedometer(cfg, args.out, mode=mode, quiet=args.quiet, render=not args.no_render,

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import taichi as ti
 
+import _eq1 as eq1
 from taichi_dem import config
 from taichi_dem.engine import controller
 from taichi_dem.engine import forces
@@ -115,6 +116,16 @@ def test_dlvo_is_minus_derivative_of_eq1(rule):
     assert np.all(f < 0)  # net attraction at every gap: no barrier
 
 
+def test_dlvo_force_equals_eq1_from_table1():
+    """The whole law (cap, eq. 1, switch, zero beyond the cutoff) against eq. 1 differentiated
+    from the paper's parameters (tests/_eq1.py), in numpy and in the Taichi function."""
+    h = np.concatenate([np.linspace(-0.3 * R, 1.2 * MODEL.h_cut, 2001), [MODEL.h_on, MODEL.h_cut]])
+    want = eq1.force(h, config.Config().physics)
+    tol = dict(rtol=1e-12, atol=1e-15 * MODEL.pull_off)  # atol: the switch's cancellation at h_cut
+    np.testing.assert_allclose(forces.dlvo_force_np(h, *DL), want, **tol)
+    np.testing.assert_allclose(dlvo_ti(h), want, **tol)
+
+
 @pytest.mark.parametrize("rule", ["shift", "cap"])
 def test_dlvo_energy_is_potential_of_force(rule):
     dl = RULES[rule]
@@ -178,12 +189,35 @@ def test_cap_well_is_about_twice_the_shift_well_and_adhesion_energy_follows():
     assert abs(cap.adhesion_energy - shift.adhesion_energy - shift.pull_off * a_c) < vdw / h_on - vdw / (h_on + a_c)
 
 
+def test_dlvo_energy_equals_eq1_quadrature():
+    """"shift" (the default): the energy against eq. 1 integrated from the Table 1 parameters."""
+    h = np.linspace(-0.2 * R, MODEL.h_cut, 23)[1:-1]
+    eps = 1e-6 * R
+    for x in h:
+        up = forces.dlvo_energy_np(x + eps, *DL, n=20001)
+        dn = forces.dlvo_energy_np(x - eps, *DL, n=20001)
+        assert -(up - dn) / (2 * eps) == pytest.approx(float(forces.dlvo_force_np(x, *DL)), rel=1e-4)
+    # its value: eq. 1 integrated by quadrature from the Table 1 parameters (tests/_eq1.py),
+    # also just inside the cutoff, where it must vanish continuously
+    phys = config.Config().physics
+    for x in (*h[::4], MODEL.h_cut * (1 - 1e-3)):
+        assert forces.dlvo_energy_np(x, *DL, n=20001) == pytest.approx(eq1.energy(x, phys), rel=1e-6)
+    # the adhesion energy: pull a pair at rest at delta0 apart, -U(0) + F0 delta0 / 2
+    f0 = -float(eq1.force(0.0, phys))
+    assert MODEL.adhesion_energy == pytest.approx(-eq1.energy(0.0, phys) + f0**2 / (2 * phys.kn),
+                                                  rel=1e-6)
+
+
 @pytest.mark.parametrize("rule", ["shift", "cap"])
 def test_dlvo_continuity_plateau_and_cutoff(rule):
     dl = RULES[rule]
     a_c = MODEL.a_c
     f0 = float(forces.dlvo_force_np(0.0, *dl))
     assert f0 == pytest.approx(-MODEL.pull_off, rel=1e-15)  # both rules: F0 at contact
+    if rule == "shift":  # the pull-off force F0 is eq. 1 at g = a_c, from the Table 1 parameters
+        want = float(eq1.force(0.0, config.Config().physics))
+        assert want == pytest.approx(-3.31e-11, rel=2e-3)
+        assert f0 == pytest.approx(want, rel=1e-12)
     tiny = 1e-9 * R
     # continuous at contact and constant (the plateau) for h < 0, and under "cap" up to a_c
     top = 0.0 if rule == "shift" else a_c

@@ -12,7 +12,6 @@ import csv
 import hashlib
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
