@@ -3,7 +3,8 @@ the engine tests (imported explicitly, not a pytest conftest).
 
 Uses the numpy twins of ``taichi_dem.engine.forces`` (each tested against its ``@ti.func`` and
 against eq. 1 in tests/test_forces.py) and nothing of the Simulation: brute-force minimum-image
-pairs, the relative velocity with the affine part rate * branch, the tabulated DLVO force.
+pairs, the relative velocity with the affine part rate * branch, the tabulated DLVO force of the
+model's minimum-separation rule, the friction bound of the model's option.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ def pair_forces(md, x, v, w, box, rate=(0.0, 0.0), stretch=None):
     rate = np.asarray(rate, dtype=float)
     if md.dlvo:
         table = forces.dlvo_table_np(md.dlvo_table, md.vdw, md.edl, md.kappa, md.a_c, md.h_on,
-                                     md.h_cut)
+                                     md.h_cut, md.min_separation_rule)
     rows = []
     n = len(x)
     for i in range(n):
@@ -39,7 +40,9 @@ def pair_forces(md, x, v, w, box, rate=(0.0, 0.0), stretch=None):
                 continue
             nrm = d / r
             t = np.array([-nrm[1], nrm[0]])
-            fn = float(forces.dlvo_force_tabulated_np(h, table, md.h_cut)) if md.dlvo else 0.0
+            fd = (float(forces.dlvo_force_tabulated_np(h, table, md.dlvo_table_start, md.h_cut))
+                  if md.dlvo else 0.0)
+            fn = fd
             ft = 0.0
             if h < 0:
                 vrel = v[j] - v[i] + rate * d  # peculiar velocities plus the affine part
@@ -47,6 +50,7 @@ def pair_forces(md, x, v, w, box, rate=(0.0, 0.0), stretch=None):
                 fn += fc
                 vt = vrel @ t - R * (w[i] + w[j])
                 xi = stretch.get((i, j), 0.0)
-                ft = float(forces.tangential_force_np(xi, vt, 0.0, fc, md.ks, md.cs, md.mu)[0])
+                fb = forces.friction_normal_force_np(fc, fd, md.friction_bound)  # the option's bound
+                ft = float(forces.tangential_force_np(xi, vt, 0.0, fb, md.ks, md.cs, md.mu)[0])
             rows.append((i, j, d, fn, ft, -fn * nrm + ft * t))
     return rows

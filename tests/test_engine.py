@@ -221,7 +221,7 @@ def test_pair_forces_of_each_option_equal_the_numpy_twins(rule, bound):
     sim = make(cfg, x, v, w)
     md = sim.model
     assert (md.min_separation_rule, md.friction_bound) == (rule, bound)
-    rows = _numpy_pair_forces(md, x, v, w, BOX)
+    rows = pair_laws.pair_forces(md, x, v, w, BOX)
     assert [(i, j) for i, j, *_ in rows] == [(0, 1), (0, 2), (1, 2), (3, 4), (3, 5)]
     F = np.zeros((len(x), 2))
     for i, j, d, fn, ft, f in rows:
@@ -231,35 +231,6 @@ def test_pair_forces_of_each_option_equal_the_numpy_twins(rule, bound):
     np.testing.assert_allclose(got, F, rtol=1e-10, atol=1e-12 * np.abs(F).max())
     plateau = rows[3][3]  # gap 0.05 R: F(a_c) = -F0 under "cap", F(0.05 R + a_c) under "shift"
     assert plateau == pytest.approx(-md.pull_off, rel=1e-12) if rule == "cap" else plateau > -0.8 * md.pull_off
-
-
-def _numpy_pair_forces(md, x, v, w, box):
-    """Pair forces of all pairs within r_cut at a state, hist_dt = 0 (as after set_state)."""
-    rows = []
-    n = len(x)
-    table = forces.dlvo_table_np(md.dlvo_table, md.vdw, md.edl, md.kappa, md.a_c, md.h_on, md.h_cut,
-                                 md.min_separation_rule)
-    for i in range(n):
-        for j in range(i + 1, n):
-            d = x[j] - x[i]
-            d -= box * np.round(d / box)
-            r = np.linalg.norm(d)
-            h = r - 2 * R
-            if h >= md.h_cut:
-                continue
-            nrm = d / r
-            t = np.array([-nrm[1], nrm[0]])
-            fd = float(forces.dlvo_force_tabulated_np(h, table, md.dlvo_table_start, md.h_cut))
-            fn, ft = fd, 0.0
-            if h < 0:
-                vrel = v[j] - v[i]
-                fc = float(forces.normal_contact_force_np(-h, vrel @ nrm, md.kn, md.cn))
-                fn = fd + fc
-                vt = vrel @ t - R * (w[i] + w[j])
-                fb = forces.friction_normal_force_np(fc, fd, md.friction_bound)
-                ft = float(forces.tangential_force_np(0.0, vt, 0.0, fb, md.ks, md.cs, md.mu)[0])
-            rows.append((i, j, d, fn, ft, -fn * nrm + ft * t))
-    return rows
 
 
 def _hand_made():

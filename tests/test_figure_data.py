@@ -70,11 +70,13 @@ def test_fig2_points_are_the_load_step_table(runs, drawn):
     ax = drawn(F.fig2_e_logp, runs).axes[0]
     assert ax.get_xscale() == "log"
     lines = ax.get_lines()
-    assert [ln.get_label() for ln in lines] == ["μ = 0.5", "μ = 10"]
-    for ln, run in zip(lines, runs):
+    assert [ln.get_label() for ln in lines] == ["μ = 0.5, e", "μ = 0.5, e_union", "μ = 10, e",
+                                                 "μ = 10, e_union"]
+    for k, run in enumerate(runs):
         t = _table(run)
-        np.testing.assert_array_equal(ln.get_xdata(), t["p"])
-        np.testing.assert_array_equal(ln.get_ydata(), t["e"])
+        for ln, col in zip(lines[2 * k: 2 * k + 2], ("e", "e_union")):
+            np.testing.assert_array_equal(ln.get_xdata(), t["p"])
+            np.testing.assert_array_equal(ln.get_ydata(), t[col])
 
 
 def test_fig4_points_are_the_load_step_table(runs, drawn):
@@ -198,17 +200,26 @@ def test_report_numbers_are_the_run_files(runs, tmp_path, monkeypatch):
         t = _table(run)
         rows = _report_rows(text, k)
         assert len(rows) == run.n_steps
+        head = re.findall(r"<th>(.*?)</th>", text.split("<h3>Per load step</h3>")[k + 1])
+        head = [html.unescape(h) for h in head]
         for i, row in enumerate(rows):
             st = run.cells[i]
-            assert row[0] == str(i + 1) and row[7] == ("yes" if t["equilibrated"][i] else "no")
-            want = [t["p_ext"][i], t["p"][i], t["P_star"][i], t["e"][i], t["z"][i],
-                    t["z_without_rattlers"][i], None, np.mean(st.order), 2 * st.z / (st.z - 2),
-                    np.mean(st.aspect_ratio[~st.encloses_floating]), len(st.order),
-                    st.fit["alpha"], st.fit["lam"], st.fit["llr_normalized"]]
-            for cell, value in zip(row[1:15], want):
-                if value is not None:  # four significant digits
-                    assert _num(cell) == pytest.approx(value, rel=6e-4, nan_ok=True), (i, cell)
-            assert row[15] == st.fit["preferred"].replace("_", " ")
+            got = dict(zip(head, row))
+            assert got["step"] == str(i + 1)
+            assert got["equilibrated"] == ("yes" if t["equilibrated"][i] else "no")
+            assert got["static"] == {1: "yes", 0: "no", -1: "–"}[int(t["static"][i])]
+            tail = st.tail
+            want = {"p_ext (N/m)": t["p_ext"][i], "p (N/m)": t["p"][i], "P*": t["P_star"][i],
+                    "e": t["e"][i], "e_union": t["e_union"][i], "z̄ (all)": t["z"][i],
+                    "z̄ (no rattlers)": t["z_without_rattlers"][i], "c̄": np.mean(st.order),
+                    "2z̄/(z̄−2)": 2 * st.z / (st.z - 2),
+                    "⟨b/a⟩": np.mean(st.aspect_ratio[~st.encloses_floating]),
+                    "⟨b/a⟩ vertex ellipse": np.mean(st.ellipse_aspect_ratio[~st.encloses_floating]),
+                    "cells": len(st.order), "x_min": tail["xmin"], "α (power law)": tail["alpha"],
+                    "± α": tail["alpha_err"], "p_gof": tail["p_gof"]}
+            for name, value in want.items():  # four significant digits
+                assert _num(got[name]) == pytest.approx(value, rel=6e-4, nan_ok=True), (i, name)
+            assert got["preferred"] == tail["preferred"].replace("_", " ")
         # metadata: particles, snapshots, steps and steps/s summed over the load steps
         with RunReader(run.path) as r:
             n, snaps = r.n_particles, r.n_snapshots
