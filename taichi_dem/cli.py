@@ -128,12 +128,16 @@ def _parser() -> argparse.ArgumentParser:
 
     en = sub.add_parser("ensemble", help="statistics over the seeds of a sweep: mean, std, 95 %% CI; "
                         "differences between groups")
-    en.add_argument("sweep_dir", help="a sweep directory (DIR of taichi-dem sweep --out DIR)")
+    en.add_argument("sweep_dirs", nargs="+", metavar="DIR",
+                    help="sweep directories (DIR of taichi-dem sweep --out DIR: its manifest.json "
+                    "and sweep.csv are read; several are pooled)")
     en.add_argument("--by", nargs="+", default=None, metavar="KEY",
                     help="group by these dotted config keys only (default: every key that differs "
                     "between runs, but system.seed, [output] and [backend])")
     en.add_argument("--json", action="store_true", help="one JSON object per group and load step")
     en.add_argument("--markdown", action="store_true", help="the tables as Markdown")
+    en.add_argument("--trends", action="store_true",
+                    help="the paper's six trends tested on the ensemble, with verdicts (Markdown)")
     en.add_argument("--out", default=None, help="REPORT.html with Figs. 2, 4, 5, 12 and error bars")
     return p
 

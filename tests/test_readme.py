@@ -16,3 +16,37 @@ def test_python_api_example_runs(tmp_path, monkeypatch, capsys):
     e, z, c_mean, eq2 = capsys.readouterr().out.replace("[", " ").replace("]", " ").split()[-4:]
     assert abs(float(c_mean) - float(eq2)) < 1e-9  # eq. 2 holds exactly on the torus
     assert (tmp_path / "out" / "api" / "run.h5").is_file()
+
+
+def test_readme_result_tables_are_what_the_ensemble_prints_from_the_committed_data():
+    """Every '<!-- taichi-dem ensemble ARGS -->' block of the README equals the command's output
+    on the committed results (results/*/manifest.json and sweep.csv), byte for byte."""
+    from taichi_dem.tools import readme_results
+
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    found = readme_results.blocks(text)
+    assert any("results/paper_ensemble" in args for args, _ in found)
+    for args, body in found:
+        assert body == readme_results.render(args, ROOT), f"README block 'taichi-dem ensemble {args}'"
+
+
+def test_readme_results_tool_rewrites_stale_blocks_and_check_reports_them(tmp_path):
+    import json
+
+    from taichi_dem.tools import readme_results
+
+    sweep = tmp_path / "res"
+    sweep.mkdir()
+    runs = [{"name": f"seed={s}", "overrides": {"system.seed": s}} for s in (1, 2)]
+    (sweep / "manifest.json").write_text(json.dumps({"base_config": {"physics": {"friction": 0.5}},
+                                                     "runs": runs}))
+    (sweep / "sweep.csv").write_text("run,system.seed,index,p_ext,P_star,e\n"
+                                     "seed=1,1,0,0.01,0.02,1.0\nseed=2,2,0,0.01,0.02,1.2\n")
+    readme = tmp_path / "README.md"
+    readme.write_text("# x\n<!-- taichi-dem ensemble res --markdown -->\nold numbers\n<!-- end -->\ntail\n")
+    assert readme_results.main(["--check", str(readme)]) == 1
+    assert "old numbers" in readme.read_text()  # --check writes nothing
+    assert readme_results.main([str(readme)]) == 0
+    text = readme.read_text()
+    assert "old numbers" not in text and "| 1 | 0.02 | 2 | 1.1 ± 1.3 |" in text and text.endswith("<!-- end -->\ntail\n")
+    assert readme_results.main(["--check", str(readme)]) == 0

@@ -67,6 +67,40 @@ set = { "loading.window" = 200 }
                                 "output.render"]
 
 
+def test_cases_cross_the_grid_in_order(tmp_path):
+    p = _files(tmp_path, """
+base = "base.toml"
+[grid]
+system.seed = [1, 2]
+"physics.friction" = [0.5, 10.0]
+[set]
+"physics.kn" = 0.2
+[[case]]
+name = "cap"
+set = { "physics.min_separation_rule" = "cap", "physics.kn" = 0.3 }
+[[case]]
+name = "net"
+set = { "physics.friction_bound" = "net" }
+[[where]]
+match = { "system.seed" = 1, "physics.friction_bound" = "net" }
+set = { "output.render" = true }
+""")
+    sw = load_sweep(p)
+    assert [r.name for r in sw.runs] == [f"{c}_seed={s}_friction={m}" for s in (1, 2) for m in ("0.5", "10")
+                                         for c in ("cap", "net")]
+    base = config_mod.load(tmp_path / "base.toml")
+    for r in sw.runs:
+        case = r.name.split("_")[0]
+        seed, mu = r.grid["system.seed"], r.grid["physics.friction"]
+        phys = {"friction": mu, "kn": 0.3 if case == "cap" else 0.2}  # base < set < case < grid
+        phys.update({"min_separation_rule": "cap"} if case == "cap" else {"friction_bound": "net"})
+        expect = base.replace(physics=phys, system={"seed": seed},
+                              output={"render": seed == 1 and case == "net"})  # < where
+        assert r.config == expect, r.name
+    assert sw.override_keys == ["system.seed", "physics.friction", "physics.kn",
+                                "physics.min_separation_rule", "physics.friction_bound", "output.render"]
+
+
 def test_names_and_labels():
     assert format_value(10.0) == "10" and format_value(0.5) == "0.5" and format_value(1e-5) == "1e-05"
     assert format_value([0.02, 0.04]) == "0.02,0.04" and format_value(True) == "true"
@@ -101,6 +135,14 @@ BAD = {
     "set and grid": ('base = "base.toml"\n[grid]\n"system.seed" = [1]\n[set]\n"system.seed" = 2\n',
                      ["in both [set] and [grid]"]),
     "no grid": ('base = "base.toml"\n', ["[grid] is missing or empty"]),
+    "case without name": ('base = "base.toml"\n[grid]\n"system.seed" = [1]\n[[case]]\n'
+                          'set = {"physics.friction_bound" = "net"}\n', ["[[case]] #1", "`name`"]),
+    "case name twice": ('base = "base.toml"\n[grid]\n"system.seed" = [1]\n[[case]]\nname = "a"\n'
+                        'set = {}\n[[case]]\nname = "a"\nset = {}\n', ["[[case]] #2", "name = 'a'"]),
+    "case sets a grid key": ('base = "base.toml"\n[grid]\n"system.seed" = [1]\n[[case]]\nname = "a"\n'
+                             'set = {"system.seed" = 2}\n', ["['system.seed'] are [grid] keys"]),
+    "case bad value": ('base = "base.toml"\n[grid]\n"system.seed" = [1]\n[[case]]\nname = "a"\n'
+                       'set = {"physics.friction_bound" = "full"}\n', ["run a_seed=1", "friction_bound"]),
 }
 
 

@@ -10,9 +10,11 @@ neighbour-list rebuild); ``per_disc`` the kicks, drifts, gathers and the binning
 at the rates of the scenes it was fitted on: ``taichi-dem bench --calibrate`` times both bench
 scenes (the dense relaxed packing, ~2.5 listed pairs per disc, and the loose start of an
 oedometer run, ~1) at several N for every kernel and thread count and fits the three
-coefficients by least squares on the relative error (:func:`fit`). :data:`DEFAULT` is that fit on
-the development machine (README "Engine benchmark"); a calibration file written by ``bench
---calibrate`` (:func:`default_path`) replaces it on the machine that wrote it (:func:`load`).
+coefficients by least squares on the relative error (:func:`fit`). :data:`DEFAULT` is NOT such a
+fit: order-of-magnitude values set by hand from the engine benchmark's per-step times (README
+"Engine benchmark"), labelled ``uncalibrated`` wherever the estimate prints them; a calibration
+file written by ``bench --calibrate`` (:func:`default_path`) replaces it on the machine that
+wrote it (:func:`load`).
 
 ``backend.kernel = "auto"`` (:func:`step_kernel`) follows the DEFAULT fit: one thread -> serial;
 two or more -> persistent from :data:`PERSISTENT_MIN_N` discs (where the fitted persistent cost on
@@ -89,7 +91,8 @@ class CostModel:
         return CostModel(costs, measured_on)
 
 
-# Fitted to `taichi-dem bench --calibrate` on the development machine (see module docstring).
+# Uncalibrated order-of-magnitude values (module docstring): `taichi-dem bench --calibrate` writes
+# a fitted model for the machine it runs on.
 DEFAULT = CostModel({
     ("serial", 1): StepCost(2.0e-5, 5.0e-9, 1.0e-8),
     ("serial", 2): StepCost(2.0e-5, 5.0e-9, 1.0e-8),
@@ -97,7 +100,7 @@ DEFAULT = CostModel({
     ("parallel", 2): StepCost(2.5e-4, 3.0e-9, 6.0e-9),
     ("persistent", 1): StepCost(2.5e-5, 5.0e-9, 1.0e-8),
     ("persistent", 2): StepCost(3.0e-5, 3.0e-9, 6.0e-9),
-}, measured_on="placeholder")
+}, measured_on="uncalibrated defaults")
 
 
 def default_path() -> Path:

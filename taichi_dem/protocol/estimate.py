@@ -78,7 +78,8 @@ def estimate_run(cfg: Config, particle_steps_per_s: float | None = None,
                 return sum(s * step_cost.seconds(n, pp) for s, pp in zip(steps, pairs))
             rate = sum(done) * n / wall(done) if wall(done) > 0 else math.nan
             how = (f"at ~{rate:.3g} particle-steps/s ({where}; step cost of {measured} "
-                   f"thread{'s' if measured > 1 else ''} measured on {model.measured_on})")
+                   f"thread{'s' if measured > 1 else ''} "
+                   f"{'from' if model is cost.DEFAULT else 'measured on'} {model.measured_on})")
     seconds, seconds_needed = wall(done), wall(needed)
     over = sum(s > budget for s in needed)
     msg = (f"estimated run: ~{sum(done):.3g} steps of dt = {md.dt:.3g} s (stability limit "

@@ -1,27 +1,36 @@
-"""``taichi-dem ensemble DIR``: statistics over the seeds of a sweep (docs/sweeps.md).
+"""``taichi-dem ensemble DIR [DIR ...]``: statistics over the seeds of sweeps (docs/sweeps.md).
 
-The runs of a sweep directory (``DIR/runs/<name>/run.h5``, in the order of ``DIR/manifest.json``)
-form groups: by default the runs that differ only in ``system.seed`` (and in ``[output]`` /
+The ensemble reads only the small files a sweep directory keeps (and that can be committed):
+``DIR/manifest.json`` (the base config and each run's overrides: the run's config) and
+``DIR/sweep.csv`` (one row per run and load step: the load-step table and the cell quantities of
+:data:`QUANTITIES`, which the sweep computes from each run's cells file when the run is done).
+Runs of several directories are pooled (their names prefixed with the directory's name).
+
+Groups: by default the runs that differ only in ``system.seed`` (and in ``[output]`` /
 ``[backend]`` keys, which change no result, e.g. frames for seed 1 only); ``by`` groups by the
 given dotted keys alone. Per group and load step (load step k of every run of a group must have
-the same p_ext), every quantity of :data:`QUANTITIES` gets its mean, sample standard deviation
-(ddof 1), the half-width of its 95 % Student-t confidence interval of the mean,
+the same p_ext), every quantity gets its mean, sample standard deviation (ddof 1), the
+half-width of its 95 % Student-t confidence interval of the mean,
 t(0.975, n - 1) s / sqrt(n), and the count n of runs with a finite value. Between every two
-groups (in group order, B - A) and per load step the difference of the means gets its Welch
-95 % interval: t(0.975, nu) sqrt(s_A^2/n_A + s_B^2/n_B), nu the Welch-Satterthwaite degrees of
-freedom; it is flagged (``*``) where that interval excludes zero, i.e. where the difference
-exceeds the sample-to-sample scatter at the 5 % level.
+groups that differ in one key (friction at the same rule; the rule at the same friction; all
+pairs when ``by`` is given), in group order B - A, and per load step the difference of the
+means gets its Welch 95 % interval: t(0.975, nu) sqrt(s_A^2/n_A + s_B^2/n_B), nu the
+Welch-Satterthwaite degrees of freedom; it is flagged (``*``) where that interval excludes zero,
+i.e. where the difference exceeds the sample-to-sample scatter at the 5 % level.
 
-:data:`QUANTITIES` is the one list of ensemble quantities: a quantity reads a column of the
-load-step table or a field of the run's cells (:class:`~taichi_dem.analysis.results.LoadStepCells`
-from ``run.cells.h5``, which the sweep writes); a new quantity is one more entry. Output: text
-tables, ``--markdown`` (deterministic: the same runs give the same bytes), ``--json`` (one
-object per group and load step, then one per difference and load step) and ``--out
-REPORT.html`` (:mod:`.ensemble_report`: Figs. 2, 4, 5 and 12 with 95 % error bars).
+:data:`QUANTITIES` is the one list of ensemble quantities, in the tables of :data:`SECTIONS`: a
+quantity is a column of the load-step table, or a function ``cell`` of a load step's cells
+(:class:`~taichi_dem.analysis.results.LoadStepCells`) that :func:`cell_columns` evaluates for
+``sweep.csv``; a new quantity is one more entry. Output: text tables, ``--markdown``
+(deterministic: the same files give the same bytes), ``--json`` (one object per group and load
+step, then one per difference and load step), ``--trends`` (the paper's six trends tested on
+the ensemble: :mod:`.trends`) and ``--out REPORT.html`` (:mod:`.ensemble_report`: Figs. 2, 4,
+5 and 12 with 95 % error bars).
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from dataclasses import dataclass
@@ -32,14 +41,18 @@ from typing import Callable
 import numpy as np
 from scipy import stats as sps
 
-from taichi_dem.analysis.results import LoadStepCells, read_cells
+from taichi_dem.analysis.cells import mean_order_of_z
+from taichi_dem.analysis.results import LoadStepCells
 from taichi_dem.analysis.stats import order_distribution
 from taichi_dem.protocol.resume import SAFE_SECTIONS
 from taichi_dem.storage.attrs import flatten
-from taichi_dem.storage.reader import RunReader
 from taichi_dem.tools.sweep import config_keys, labels, run_name
 
 CONFIDENCE = 0.95
+MANIFEST = "manifest.json"
+CSV_FILE = "sweep.csv"
+LARGE_ORDER = 10  # "large cells": order c >= 10 (Fig. 7's tail; the paper's large voids)
+TAIL_MODELS = ("power_law", "truncated_power_law", "exponential", "lognormal")
 
 
 def triangle_fraction(st: LoadStepCells) -> float:
@@ -48,27 +61,68 @@ def triangle_fraction(st: LoadStepCells) -> float:
     return float(pc["P"][pc["c"] == 3].sum()) if pc["c"].size else math.nan
 
 
+def large_cell_area_fraction(st: LoadStepCells) -> float:
+    """Share of the box area (sum of the cell areas) in cells of order c >= LARGE_ORDER."""
+    total = float(np.sum(st.area))
+    return float(np.sum(st.area[st.order >= LARGE_ORDER]) / total) if total > 0 else math.nan
+
+
+def _ba_of_class(label: str) -> Callable[[LoadStepCells], float]:
+    return lambda st: float(st.ba_by_order[label]["area_tensor"]) if label in st.ba_by_order else math.nan
+
+
+def _prefers(model: str) -> Callable[[LoadStepCells], float]:
+    return lambda st: float(st.tail["preferred"] == model)
+
+
 @dataclass(frozen=True)
 class Quantity:
-    """An ensemble quantity: ``name`` (JSON key), ``label`` (tables, figures), and where it is
-    read: a load-step table ``column`` or a function ``cell`` of a load step's cells."""
+    """An ensemble quantity: ``name`` (sweep.csv column, JSON key), ``label`` (tables, figures),
+    ``section`` (the table it is shown in), and ``cell``: None for a load-step table column of
+    the same name, else the function of a load step's cells that gives it."""
 
     name: str
     label: str
-    column: str | None = None
+    section: str
     cell: Callable[[LoadStepCells], float] | None = None
 
 
+SECTIONS = {"packing": "void ratio and coordination (Figs. 2-4)",
+            "cells": "cell order (Figs. 5-7)",
+            "shape": "cell shape: <b/a> of the area tensor, all cells and per order class (Fig. 12)",
+            "tail": "cell-volume tail v_c/v_g (Fig. 8): CSN power-law fit, share of runs preferring each model"}
+
 QUANTITIES: tuple[Quantity, ...] = (
-    Quantity("e", "e", column="e"),
-    Quantity("z", "z̄", column="z"),
-    Quantity("z_without_rattlers", "z̄ (no rattlers)", column="z_without_rattlers"),
-    Quantity("c_mean", "c̄", cell=lambda st: st.c_mean),
-    Quantity("triangle_fraction", "P(c=3)", cell=triangle_fraction),
-    Quantity("aspect_ratio_mean", "⟨b/a⟩", cell=lambda st: st.aspect_ratio_mean),
-    Quantity("tail_alpha", "α (v_c tail)", cell=lambda st: st.fit["alpha"]),
+    Quantity("e", "e", "packing"),
+    Quantity("e_union", "e_union", "packing"),
+    Quantity("z", "z̄", "packing"),
+    Quantity("z_without_rattlers", "z̄ (no rattlers)", "packing"),
+    Quantity("z_pruned", "z̄ (cell graph)", "cells", lambda st: st.z),
+    Quantity("c_mean", "c̄", "cells", lambda st: st.c_mean),
+    Quantity("c_eq2", "2z̄/(z̄−2)", "cells", lambda st: float(mean_order_of_z(st.z))),
+    Quantity("triangle_fraction", "P(c=3)", "cells", triangle_fraction),
+    Quantity("large_cell_area", f"area share c≥{LARGE_ORDER}", "cells", large_cell_area_fraction),
+    Quantity("aspect_ratio_mean", "⟨b/a⟩", "shape", lambda st: st.aspect_ratio_mean),
+    Quantity("aspect_ratio_mean_c5", "⟨b/a⟩ c≥5", "shape", lambda st: st.aspect_ratio_mean_c5),
+    *(Quantity(f"ba_{lab.replace('>=', 'ge').replace('-', '_')}", f"c={lab.replace('>=', '≥')}",
+               "shape", _ba_of_class(lab)) for lab in ("3", "4", "5", "6", "7-9", ">=10")),
+    Quantity("tail_alpha", "α", "tail", lambda st: st.tail["alpha"]),
+    Quantity("tail_xmin", "x_min", "tail", lambda st: st.tail["xmin"]),
+    Quantity("tail_n_tail", "n tail", "tail", lambda st: st.tail["n_tail"]),
+    *(Quantity(f"tail_prefers_{m}", m.replace("_", " "), "tail", _prefers(m)) for m in TAIL_MODELS),
 )
 BY_NAME = {q.name: q for q in QUANTITIES}
+CELL_QUANTITIES = tuple(q for q in QUANTITIES if q.cell is not None)
+
+
+def cell_columns(cells: list[LoadStepCells], n_steps: int) -> dict[str, np.ndarray]:
+    """The cell quantities of a run as load-step columns (n_steps,): nan where a load step has
+    no cells (``cells`` in load-step order, as :func:`~taichi_dem.analysis.results.read_cells`)."""
+    out = {q.name: np.full(n_steps, np.nan) for q in CELL_QUANTITIES}
+    for st in cells:
+        for q in CELL_QUANTITIES:
+            out[q.name][st.load_step] = float(q.cell(st))
+    return out
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -124,45 +178,58 @@ def welch(a: Stat, b: Stat) -> Difference:
 # ----------------------------------------------------------------------------- runs and groups
 @dataclass
 class RunData:
-    """One run of the sweep: name, flattened config, load-step table, cells (None: no file)."""
+    """One run of a sweep: name, flattened config, load-step columns (sweep.csv: the load-step
+    table and the cell quantities; floats, nan where empty)."""
 
     name: str
     config: dict
     table: dict[str, np.ndarray]
-    cells: list[LoadStepCells] | None
 
     def value(self, q: Quantity, i: int) -> float:
-        """Quantity ``q`` at load step ``i`` (nan where the cells do not reach it)."""
-        if q.column is not None:
-            return float(self.table[q.column][i])
-        if self.cells is None or i >= len(self.cells):
-            return math.nan
-        return float(q.cell(self.cells[i]))
+        """Quantity ``q`` at load step ``i`` (nan where the run does not have it)."""
+        col = self.table.get(q.name)
+        return float(col[i]) if col is not None and i < len(col) else math.nan
 
 
-def load_runs(sweep_dir: str | Path) -> list[RunData]:
-    """The runs of a sweep directory with a run file, in manifest order (else by name)."""
-    root = Path(sweep_dir)
-    if not (root / "runs").is_dir():
-        raise FileNotFoundError(f"{root} is not a sweep directory: it has no runs/ folder "
-                                "(taichi-dem sweep SWEEP.toml --out DIR writes one)")
-    manifest = root / "manifest.json"
-    names = ([r["name"] for r in json.loads(manifest.read_text())["runs"]] if manifest.exists()
-             else sorted(p.name for p in (root / "runs").iterdir()))
+def _float(text: str) -> float:
+    if text in ("", "nan"):
+        return math.nan
+    if text in ("true", "false"):
+        return float(text == "true")
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan  # a text column (e.g. a rule name): not an ensemble quantity
+
+
+def load_runs(sweep_dirs) -> list[RunData]:
+    """The runs of one or more sweep directories with rows in their ``sweep.csv``, in manifest
+    order; with several directories each name is prefixed with its directory's name."""
+    dirs = [Path(d) for d in ([sweep_dirs] if isinstance(sweep_dirs, (str, Path)) else sweep_dirs)]
     out = []
-    for name in names:
-        path = root / "runs" / name / "run.h5"
-        if not path.exists():
-            continue
-        with RunReader(path) as run:
-            config, table = flatten(run.config), run.load_steps()
-        try:
-            cells = read_cells(path)
-        except FileNotFoundError:
-            cells = None
-        out.append(RunData(name, config, table, cells))
+    for root in dirs:
+        manifest, table = root / MANIFEST, root / CSV_FILE
+        for path in (manifest, table):
+            if not path.is_file():
+                raise FileNotFoundError(f"{root} is not a sweep directory: it has no {path.name} "
+                                        "(taichi-dem sweep SWEEP.toml --out DIR writes one)")
+        data = json.loads(manifest.read_text())
+        base = flatten(data["base_config"])
+        with open(table, newline="") as f:
+            rows = list(csv.DictReader(f))
+        by_run: dict[str, list[dict]] = {}
+        for row in rows:
+            by_run.setdefault(row["run"], []).append(row)
+        prefix = f"{root.name}/" if len(dirs) > 1 else ""
+        for entry in data["runs"]:
+            got = by_run.get(entry["name"])
+            if not got:
+                continue
+            cols = {k: np.array([_float(r[k]) for r in got]) for k in got[0] if k != "run"}
+            out.append(RunData(prefix + entry["name"], {**base, **entry["overrides"]}, cols))
     if not out:
-        raise FileNotFoundError(f"{root}/runs holds no run file yet")
+        raise FileNotFoundError(f"{', '.join(map(str, dirs))}: no run has a load step in "
+                                f"{CSV_FILE} yet")
     return out
 
 
@@ -226,6 +293,16 @@ def group_stats(group: Group) -> list[StepStats]:
     return out
 
 
+def compared(groups: list[Group], by: list[str] | None = None) -> list[tuple[Group, Group]]:
+    """The pairs of groups whose differences are tabulated: all pairs when grouped ``by`` given
+    keys or when there are two groups, else the pairs that differ in exactly one key."""
+    pairs = list(combinations(groups, 2))
+    if by is not None or len(groups) <= 2:
+        return pairs
+    return [(a, b) for a, b in pairs
+            if sum(json.dumps(a.keys[k]) != json.dumps(b.keys[k]) for k in a.keys) == 1]
+
+
 def differences(a: list[StepStats], b: list[StepStats]) -> list[tuple[StepStats, dict[str, Difference]]]:
     """Per common load step (same p_ext) of two groups: {quantity: B - A}."""
     out = []
@@ -255,27 +332,32 @@ def _render(head: list[str], rows: list[list[str]], markdown: bool) -> str:
     return "\n".join(lines + ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]) + "\n"
 
 
-def tables(groups: list[Group], markdown: bool = False) -> str:
-    """Every group's table, then every difference table (module docstring)."""
+def tables(groups: list[Group], markdown: bool = False, by: list[str] | None = None) -> str:
+    """Every group's tables (one per section of :data:`SECTIONS`), then the difference tables
+    of the :func:`compared` pairs (module docstring)."""
     per = {g.label: group_stats(g) for g in groups}
-    head = ["step", "P*", "p_ext (N/m)", "runs"] + [q.label for q in QUANTITIES]
     title = "### " if markdown else ""
     parts = []
     for g in groups:
-        rows = [[str(s.index + 1), _num(s.P_star), _num(s.p_ext), str(s.runs)]
-                + [_cell(s.stats[q.name], s.runs) for q in QUANTITIES] for s in per[g.label]]
         names = ", ".join(r.name for r in g.runs)
-        parts.append(f"{title}{g.label}: mean ± 95 % CI over {len(g.runs)} runs ({names})\n\n"
-                     + _render(head, rows, markdown))
-    for a, b in combinations(groups, 2):
-        head_d = ["step", "P*"] + [f"Δ{q.label}" for q in QUANTITIES]
-        rows = [[str(s.index + 1), _num(s.P_star)]
-                + [_num(d[q.name].diff) + (f" ± {_num(d[q.name].ci95, 2)}" if math.isfinite(
-                    d[q.name].ci95) else "") + (" *" if d[q.name].flagged else "")
-                   for q in QUANTITIES]
-                for s, d in differences(per[a.label], per[b.label])]
-        parts.append(f"{title}{b.label} − {a.label}: difference ± Welch 95 % CI (* the "
-                     "interval excludes 0)\n\n" + _render(head_d, rows, markdown))
+        for sec, what in SECTIONS.items():
+            qs = [q for q in QUANTITIES if q.section == sec]
+            head = ["step", "P*", "runs"] + [q.label for q in qs]
+            rows = [[str(s.index + 1), _num(s.P_star), str(s.runs)]
+                    + [_cell(s.stats[q.name], s.runs) for q in qs] for s in per[g.label]]
+            parts.append(f"{title}{g.label}, {what}: mean ± 95 % CI over {len(g.runs)} runs "
+                         f"({names})\n\n" + _render(head, rows, markdown))
+    for a, b in compared(groups, by):
+        for sec, what in SECTIONS.items():
+            qs = [q for q in QUANTITIES if q.section == sec]
+            head_d = ["step", "P*"] + [f"Δ{q.label}" for q in qs]
+            rows = [[str(s.index + 1), _num(s.P_star)]
+                    + [_num(d[q.name].diff) + (f" ± {_num(d[q.name].ci95, 2)}" if math.isfinite(
+                        d[q.name].ci95) else "") + (" *" if d[q.name].flagged else "")
+                       for q in qs]
+                    for s, d in differences(per[a.label], per[b.label])]
+            parts.append(f"{title}{b.label} − {a.label}, {what}: difference ± Welch 95 % CI "
+                         "(* the interval excludes 0)\n\n" + _render(head_d, rows, markdown))
     return "\n".join(parts)
 
 
@@ -283,7 +365,7 @@ def _finite(v: float):
     return v if math.isfinite(v) else None
 
 
-def json_lines(groups: list[Group]) -> list[str]:
+def json_lines(groups: list[Group], by: list[str] | None = None) -> list[str]:
     """One JSON object per group and load step, then per difference and load step."""
     per = {g.label: group_stats(g) for g in groups}
     out = []
@@ -293,7 +375,7 @@ def json_lines(groups: list[Group]) -> list[str]:
                                    "P_star": _finite(s.P_star), "p_ext": s.p_ext, "runs": s.runs,
                                    **{q: {k: _finite(float(v)) for k, v in vars(st).items()}
                                       for q, st in s.stats.items()}}))
-    for a, b in combinations(groups, 2):
+    for a, b in compared(groups, by):
         for s, d in differences(per[a.label], per[b.label]):
             out.append(json.dumps({"difference": [b.label, a.label], "load_step": s.index,
                                    "P_star": _finite(s.P_star), "p_ext": s.p_ext,
@@ -303,16 +385,26 @@ def json_lines(groups: list[Group]) -> list[str]:
     return out
 
 
-def ensemble_command(args) -> int:
-    """``taichi-dem ensemble DIR [--by KEY ...] [--json] [--markdown] [--out REPORT.html]``."""
-    groups = group_runs(load_runs(args.sweep_dir), args.by)
+def ensemble_text(args) -> str:
+    """What ``taichi-dem ensemble`` prints for ``args`` (sweep_dirs, by, json, markdown, trends),
+    the report aside."""
+    groups = group_runs(load_runs(args.sweep_dirs), args.by)
     if args.json:
-        for line in json_lines(groups):
-            print(line)
-    else:
-        print(tables(groups, markdown=args.markdown), end="")
+        return "".join(line + "\n" for line in json_lines(groups, args.by))
+    if args.trends:
+        from taichi_dem.tools.trends import trends_markdown
+
+        return trends_markdown(groups)
+    return tables(groups, markdown=args.markdown, by=args.by)
+
+
+def ensemble_command(args) -> int:
+    """``taichi-dem ensemble DIR [DIR ...] [--by KEY ...] [--json] [--markdown] [--trends]
+    [--out REPORT.html]``."""
+    print(ensemble_text(args), end="")
     if args.out:
         from taichi_dem.tools.ensemble_report import write_report  # matplotlib: lazy
 
-        print(f"wrote {write_report(groups, args.out, args.sweep_dir)}")
+        groups = group_runs(load_runs(args.sweep_dirs), args.by)
+        print(f"wrote {write_report(groups, args.out, ', '.join(args.sweep_dirs))}")
     return 0

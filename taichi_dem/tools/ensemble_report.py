@@ -17,7 +17,7 @@ import numpy as np
 from taichi_dem import __version__
 from taichi_dem.analysis.cells import mean_order_of_z
 from taichi_dem.storage.durable import atomic_write
-from taichi_dem.tools.ensemble import BY_NAME, Group, group_stats, tables
+from taichi_dem.tools.ensemble import BY_NAME, QUANTITIES, Group, group_stats, tables
 
 _CSS = """body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em;color:#222}
 pre{background:#f6f6f6;padding:0.5em;font-size:12px;overflow-x:auto}
@@ -92,14 +92,24 @@ def figures(groups: list[Group]) -> dict[str, bytes]:
     ax.legend(fontsize=8)
     out["Fig. 5"] = png(fig)
 
-    fig, ax = plt.subplots(figsize=(5, 4))
+    classes = [q for q in QUANTITIES if q.section == "shape" and q.name.startswith("ba_")]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for k, g in enumerate(groups):
         ba, dba = _series(g, "aspect_ratio_mean")
-        bars(ax, _p_ext(g), ba, yerr=dba, fmt="o-", color=f"C{k}", label=g.label)
-    ax.set_xscale("log")
-    ax.set(xlabel="external pressure p_ext (N/m)", ylabel="⟨b/a⟩",
-           title="Fig. 12: ⟨b/a⟩ versus p (ensemble mean, 95 % CI)")
-    ax.legend(fontsize=8)
+        bars(axes[0], _p_ext(g), ba, yerr=dba, fmt="o-", color=f"C{k}", label=f"{g.label}, all cells")
+        ba5, dba5 = _series(g, "aspect_ratio_mean_c5")
+        bars(axes[0], _p_ext(g), ba5, yerr=dba5, fmt="s--", color=f"C{k}", mfc="none",
+             label=f"{g.label}, c ≥ 5")
+        for j, q in enumerate(classes):
+            y, dy = _series(g, q.name)
+            bars(axes[1], _p_ext(g), y, yerr=dy, fmt="o-" if k == 0 else "s--", color=f"C{j}",
+                 mfc=None if k == 0 else "none", label=f"{g.label}, {q.label}")
+    for ax in axes:
+        ax.set_xscale("log")
+        ax.set_xlabel("external pressure p_ext (N/m)")
+        ax.legend(fontsize=6)
+    axes[0].set(ylabel="⟨b/a⟩ (area tensor)", title="Fig. 12: ⟨b/a⟩ versus p (ensemble mean, 95 % CI)")
+    axes[1].set(title="at fixed order c (one colour per class)")
     out["Fig. 12"] = png(fig)
     return out
 
@@ -107,7 +117,8 @@ def figures(groups: list[Group]) -> dict[str, bytes]:
 def write_report(groups: list[Group], out: str | Path, sweep_dir: str | Path) -> Path:
     """Write the report to ``out`` atomically; returns its path."""
     figs = figures(groups)
-    no_cells = [r.name for g in groups for r in g.runs if r.cells is None]
+    no_cells = [r.name for g in groups for r in g.runs
+                if not np.isfinite(r.table.get("c_mean", np.array([np.nan]))).any()]
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>ensemble of {html.escape(str(sweep_dir))}"
              f"</title><style>{_CSS}</style></head><body>",
              f"<h1>Ensemble of {html.escape(str(sweep_dir))}</h1>",
@@ -116,7 +127,7 @@ def write_report(groups: list[Group], out: str | Path, sweep_dir: str | Path) ->
              "the 95 % Student-t confidence intervals of the mean over the runs of a group.</p>"]
     if no_cells:
         parts.append(f"<p>No cells file for {html.escape(', '.join(no_cells))}: their cell "
-                     "quantities are left out (taichi-dem cells RUN.h5 writes it).</p>")
+                     "quantities are left out (the sweep writes them to sweep.csv once a run's cells file exists: run the sweep again).</p>")
     for title, data in figs.items():
         parts.append(f"<figure><img alt='{title}' src='data:image/png;base64,"
                      f"{base64.b64encode(data).decode()}'><figcaption>{title}</figcaption></figure>")

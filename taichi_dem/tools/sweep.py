@@ -8,6 +8,9 @@ A sweep file is TOML::
     "system.seed" = [1, 2, 3]
     [set]                                # optional: fixed overrides of every run
     "loading.max_steps" = 2000000
+    [[case]]                             # optional, repeatable: named variants, each crossed
+    name = "cap"                         # with the whole grid
+    set = { "physics.min_separation_rule" = "cap" }
     [[where]]                            # optional, repeatable: overrides of the runs that match
     match = { "system.seed" = 1 }
     set = { "output.render" = true }
@@ -15,11 +18,14 @@ A sweep file is TOML::
     kind = "slurm"
 
 Keys may also be written as TOML dotted keys (``physics.friction = [...]``). Precedence, lowest
-first: base < ``[set]`` < ``[grid]`` < ``[[where]]`` (a ``[[where]]`` is matched against the
-config after base, ``[set]`` and ``[grid]``; later ``[[where]]`` tables win over earlier ones).
-``[set]`` and ``[[where]]`` may not set a ``[grid]`` key: the run's name, built from its grid
-values only (``friction=10_seed=2``: the key's last part, the whole dotted key where two grid
-keys share it), must say what the run is.
+first: base < ``[set]`` < ``[[case]]`` < ``[grid]`` < ``[[where]]`` (a ``[[where]]`` is matched
+against the config after base, ``[set]``, the case and ``[grid]``; later ``[[where]]`` tables
+win over earlier ones). ``[set]``, ``[[case]]`` and ``[[where]]`` may not set a ``[grid]`` key:
+the run's name, built from its case name and grid values only (``cap_friction=10_seed=2``: the
+key's last part, the whole dotted key where two grid keys share it), must say what the run is.
+A ``[[case]]`` is a set of overrides that is not a Cartesian product (e.g. one modelling option
+changed at a time, against the default in another sweep); the runs are the grid's combinations
+in order, each run once per case.
 
 Everything is checked by :func:`load_sweep` before anything is written or started: the file's
 tables and keys, every value of every combination through the normal config validation (errors
@@ -45,6 +51,7 @@ from taichi_dem.tools.executor import check_cluster
 TABLES = {"base": "the scene config the runs start from (path relative to the sweep file)",
           "grid": "dotted config keys -> lists of values (Cartesian product)",
           "set": "dotted config keys -> values set in every run",
+          "case": "array of tables {name = \"...\", set = {key = value}}: variants x the grid",
           "where": "array of tables {match = {key = value}, set = {key = value}}",
           "cluster": "a Slurm cluster for the runs (kind = \"slurm\")"}
 NAME_OK = re.compile(r"^[A-Za-z0-9._+,=-]+$")
@@ -77,12 +84,14 @@ class Sweep:
     set: dict[str, Any]
     where: list[dict]
     cluster: dict | None
+    cases: list[dict] = field(default_factory=list)
     runs: list[Run] = field(default_factory=list)
 
     @property
     def override_keys(self) -> list[str]:
-        """Every dotted key the sweep sets: grid keys, then [set], then [[where]] keys."""
+        """Every dotted key the sweep sets: grid keys, then [set], [[case]] and [[where]] keys."""
         keys = list(self.grid) + list(self.set)
+        keys += [k for c in self.cases for k in c["set"]]
         keys += [k for w in self.where for k in w["set"]]
         return list(dict.fromkeys(keys))
 
@@ -147,6 +156,31 @@ def _nested(flat: dict[str, Any]) -> dict[str, dict]:
     for key, value in flat.items():
         section, name = key.split(".", 1)
         out.setdefault(section, {})[name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def _parse_cases(raw: Any, where: str, known: list[str], grid: dict) -> list[dict]:
+    if not isinstance(raw, list) or not all(isinstance(c, dict) for c in raw):
+        raise SweepError(f"{where}: [[case]] must be an array of tables "
+                         '{name = "...", set = {key = value}}')
+    out, names = [], set()
+    for i, c in enumerate(raw, 1):
+        at = f"{where}: [[case]] #{i}"
+        extra = sorted(set(c) - {"name", "set"})
+        if extra or not isinstance(c.get("name"), str) or not isinstance(c.get("set"), dict):
+            raise SweepError(f"{at}: must hold exactly a `name` (a string) and a `set` table"
+                             + (f" (unknown {extra})" if extra else ""))
+        if not NAME_OK.match(c["name"]) or "=" in c["name"] or c["name"] in names:
+            raise SweepError(f"{at}: name = {c['name']!r}: give a new name of letters, digits "
+                             "and . _ + , - (it starts the run names)")
+        names.add(c["name"])
+        sets = _dotted(c["set"])
+        _check_keys(sets, f"{at} set", known)
+        clash = sorted(set(sets) & set(grid))
+        if clash:
+            raise SweepError(f"{at} set: {clash} are [grid] keys (they make the run names); "
+                             "a case may set only other keys")
+        out.append({"name": c["name"], "set": sets})
     return out
 
 
@@ -217,11 +251,12 @@ def load_sweep(path: str | Path) -> Sweep:
     if clash:
         raise SweepError(f"{path}: {clash} are in both [set] and [grid]; give each key once")
     where = _parse_where(data.get("where", []), str(path), known, grid)
+    cases = _parse_cases(data.get("case", []), str(path), known, grid)
     cluster = data.get("cluster")
     if cluster is not None:
         cluster = check_cluster(cluster, str(path))
     sweep = Sweep(path=path, text=text, base_path=base_path, base_text=base_path.read_text(),
-                  base=base, grid=grid, set=sets, where=where, cluster=cluster)
+                  base=base, grid=grid, set=sets, where=where, cluster=cluster, cases=cases)
     sweep.runs.extend(_expand(sweep))
     return sweep
 
@@ -232,16 +267,17 @@ def _expand(sweep: Sweep) -> list[Run]:
     base = flatten(sweep.base.to_dict())
     runs: dict[str, Run] = {}
     matched = [0] * len(sweep.where)
-    for combo in itertools.product(*sweep.grid.values()):
+    for combo, case in itertools.product(itertools.product(*sweep.grid.values()),
+                                         sweep.cases or [{"name": "", "set": {}}]):
         values = dict(zip(sweep.grid, combo))
-        name = run_name(values, label_of)
+        name = "_".join(filter(None, (case["name"], run_name(values, label_of))))
         if not NAME_OK.match(name):
             raise SweepError(f"{sweep.path}: run name {name!r} (from {values}) may hold only "
                              "letters, digits and . _ + , = -: use other values")
         if name in runs:
             raise SweepError(f"{sweep.path}: two runs are named {name!r}: {runs[name].grid} and "
                              f"{values}; give distinct values")
-        flat = {**base, **sweep.set, **values}
+        flat = {**base, **sweep.set, **case["set"], **values}
         for i, w in enumerate(sweep.where):
             if all(_same(flat[k], v) for k, v in w["match"].items()):
                 flat.update(w["set"])

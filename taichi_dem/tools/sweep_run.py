@@ -18,7 +18,8 @@ file holds a different config), 3 (blow-up) and 4 (write failed, e.g. a full dis
 Written as runs start and finish (each atomically): ``DIR/manifest.json`` (the sweep file text,
 the base config, per run: status, attempts, steps, load steps, wall time, host, the last line of
 a failure), ``DIR/sweep.csv`` (one row per run and load step: the run name, the value of every
-key the sweep sets, then every ``summary`` column, the union over the runs), ``DIR/sweep.log``
+key the sweep sets, then every ``summary`` column, the union over the runs, then the cell
+quantities of ``taichi-dem ensemble`` once a run's cells file is written), ``DIR/sweep.log``
 and a progress line (runs done / running / failed, ETA).
 """
 
@@ -36,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from taichi_dem import exitcodes
+from taichi_dem.analysis.results import read_cells
 from taichi_dem.analysis.run_cells import write_run_cells
 from taichi_dem import config as config_mod
 from taichi_dem.engine.model import build_model
@@ -49,6 +51,7 @@ from taichi_dem.storage.attrs import flatten
 from taichi_dem.storage.cellfile import analysed_steps
 from taichi_dem.storage.durable import atomic_write, atomic_write_bytes
 from taichi_dem.storage.reader import RunReader
+from taichi_dem.tools.ensemble import cell_columns
 from taichi_dem.tools.executor import Executor, TaskFailed, announce, run_process, security
 from taichi_dem.tools.sweep import Run, Sweep, load_sweep, run_toml
 
@@ -163,11 +166,18 @@ def sweep_csv(sweep: Sweep, tables: dict[str, dict]) -> str:
 
 
 def _read_table(run_dir: Path) -> dict | None:
+    """The run's load-step table and, once its cells file exists, the ensemble's cell quantities
+    as more columns (:func:`~taichi_dem.tools.ensemble.cell_columns`); None without a run file."""
     path = run_dir / RUN_FILE
     if not path.exists():
         return None
     with RunReader(path) as reader:
-        return reader.load_steps()
+        table = reader.load_steps()
+    try:
+        cells = read_cells(path)
+    except FileNotFoundError:  # not analysed yet (a partial run)
+        return table
+    return {**table, **cell_columns(cells, len(table["index"]))}
 
 
 class Manifest:
@@ -181,7 +191,8 @@ class Manifest:
             "schema": "taichi-dem-sweep", "version": 1, "sweep_file": str(sweep.path.resolve()),
             "sweep_text": sweep.text, "base_file": str(sweep.base_path),
             "base_text": sweep.base_text, "base_config": sweep.base.to_dict(),
-            "grid": sweep.grid, "set": sweep.set, "where": sweep.where, "cluster": sweep.cluster,
+            "grid": sweep.grid, "set": sweep.set, "case": sweep.cases, "where": sweep.where,
+            "cluster": sweep.cluster,
             "invocations": old.get("invocations", []),
             "runs": [{"name": r.name, "dir": f"runs/{r.name}",
                       "overrides": {k: flatten(r.config.to_dict())[k] for k in sweep.override_keys},
