@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -191,3 +192,26 @@ def test_tables_and_json_are_deterministic():
     assert objs[0]["e"] == {"mean": e.mean, "std": e.std, "ci95": e.ci95, "n": 3}
     assert objs[-1]["difference"] == ["friction=10", "friction=0.5"] and objs[-1]["load_step"] == 1
     assert set(objs[-1]) >= {q.name for q in ens.QUANTITIES}
+
+
+def test_viz_ensemble_figures_from_the_committed_kind_of_files(tmp_path):
+    """viz/ensemble_figures.py draws Figs. 2, 4, 5, 12 from manifest.json + sweep.csv alone."""
+    import runpy
+
+    root = tmp_path / "res"
+    root.mkdir()
+    runs = [{"name": f"friction={mu:g}_seed={s}", "overrides": {"physics.friction": mu, "system.seed": s}}
+            for mu in (0.5, 10.0) for s in (1, 2)]
+    (root / "manifest.json").write_text(json.dumps({"base_config": {"system": {"n": 9}}, "runs": runs}))
+    cols = ["e", "z", "z_without_rattlers", "c_mean", "aspect_ratio_mean", "aspect_ratio_mean_c5", "ba_5"]
+    lines = ["run,physics.friction,system.seed,index,p_ext,P_star," + ",".join(cols)]
+    for r in runs:
+        s = r["overrides"]["system.seed"]
+        lines += [f"{r['name']},{r['overrides']['physics.friction']},{s},{i},{0.01 * 2**i},{0.02 * 2**i},"
+                  + ",".join(str(1.0 + 0.1 * i + 0.01 * s) for _ in cols) for i in range(3)]
+    (root / "sweep.csv").write_text("\n".join(lines) + "\n")
+    mod = runpy.run_path(str(Path(__file__).resolve().parents[1] / "viz" / "ensemble_figures.py"))
+    assert mod["main"]([str(root), "--out", str(tmp_path / "figs")]) == 0
+    pngs = sorted(p.name for p in (tmp_path / "figs").iterdir())
+    assert pngs == ["fig12.png", "fig2.png", "fig4.png", "fig5.png"]
+    assert all((tmp_path / "figs" / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)

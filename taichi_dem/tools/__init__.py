@@ -7,9 +7,11 @@
 * ``bench_lammps`` — the same scene in LAMMPS.
 * ``study`` — ``taichi-dem study``: speed against error of the numerical knobs.
 * ``executor`` — Dask: local cluster, external scheduler, Slurm; tasks in child processes.
-* ``sweep`` — the sweep file (grid, set, where, cluster), run names, validation.
+* ``sweep`` — the sweep file (grid, set, case, where, cluster), run names, validation.
 * ``sweep_run`` — ``taichi-dem sweep``: running a sweep, restartable; manifest and CSV.
 * ``bench_sweep`` — sweep throughput against the same runs one after another.
 * ``ensemble`` — ``taichi-dem ensemble``: statistics over seeds, group differences.
 * ``ensemble_report`` — its HTML report (Figs. 2, 4, 5, 12 with error bars).
+* ``trends`` — ``ensemble --trends``: the paper's six trends, each with its interval and verdict.
+* ``readme_results`` — the README's result blocks rewritten (or checked) from ``results/``.
 """
