@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import dask
 import psutil
 import pytest
 
@@ -82,6 +83,9 @@ def test_local_cluster_retries_and_listens_on_localhost_only(tmp_path):
     events = []
     with executor.Executor(workers=2) as ex:
         assert ex.n_workers() == 2
+        # the quiet settings reach the worker processes (no profiler, slow monitor and tick)
+        seen = ex.client.run(lambda: {k: dask.config.get(k) for k in executor.QUIET_WORKERS})
+        assert list(seen.values()) == [executor.QUIET_WORKERS] * 2
         pids = [os.getpid(), *ex.client.run(os.getpid).values()]
         socks = _listening(pids)
         got = {o.key: o for o in ex.map(_flaky, items, retries=2, on_event=events.append)}

@@ -1,0 +1,60 @@
+"""Every ``taichi-dem bench`` mode runs (a smoke run at tiny N): the JSON rows have their keys and
+sane values. Speed itself is measured by the benchmark commands, never asserted here. The LAMMPS
+mode is tests/test_bench_lammps.py (it needs lmp); --calibrate is tests/test_cost.py."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from taichi_dem.tools import bench_cells, bench_render
+
+CLI = [sys.executable, "-m", "taichi_dem.cli", "bench"]
+
+
+def _rows(args) -> list[dict]:
+    res = subprocess.run(CLI + args + ["--json"], capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return [json.loads(line) for line in res.stdout.splitlines() if line.startswith("{")]
+
+
+def test_engine_rows_for_every_kernel_and_thread_count():
+    rows = _rows(["--n", "150", "--steps", "20", "--relax", "200", "--threads", "1", "2",
+                  "--kernel", "all"])
+    assert [(r["threads"], r["kernel_asked"]) for r in rows] == [
+        (t, k) for t in (1, 2) for k in ("serial", "parallel", "persistent")]
+    for r in rows:
+        assert r["what"] == "engine" and r["n"] == 150 and r["steps"] == 20
+        assert r["kernel"] in ("serial", "parallel", "persistent")  # persistent may fall back
+        assert r["particle_steps_per_s"] == pytest.approx(150 * r["steps_per_s"], rel=1e-12)
+        assert r["us_per_step"] == pytest.approx(1e6 / r["steps_per_s"], rel=1e-12)
+        assert r["particle_steps_per_s"] > 0 and r["compile_s"] > 0
+        assert 0.3 < r["packing_fraction"] < 0.95 and 2.0 < r["mean_contacts"] < 6.5
+        assert r["pairs_listed"] >= r["mean_contacts"] * 150 / 2  # every contact is listed
+        assert r["dt_s"] > 0 and r["rebuilds_per_1000_steps"] >= 0
+
+
+def test_estimate_rows():
+    rows = _rows(["--what", "estimate", "--n", "150", "--steps", "50", "--threads", "1",
+                  "--kernel", "serial"])
+    (r,) = rows
+    assert r["what"] == "estimate" and r["n"] == 150 and r["kernel"] == "serial"
+    assert r["us_per_step_measured"] > 0 and r["us_per_step_model"] > 0
+    assert r["ratio_to_model"] == pytest.approx(r["us_per_step_measured"] / r["us_per_step_model"], rel=1e-9)
+    assert r["pairs_per_disc"] > 0 and r["start_up_s"] > 0
+
+
+def test_cells_and_render_rows():
+    (c,) = bench_cells.bench_cells(sizes=(400,), repeat=1, nx_max=400)
+    assert c["what"] == "cells" and c["n_discs"] > 300 and c["n_cells"] > 0
+    assert c["find_cells_s"] > 0 and c["find_cells_peak_MiB"] > 0
+    assert c["networkx_faces"] == c["faces"]  # the independent count agrees (networkx in the test extra)
+    rows = bench_render.bench_render(n=300, n_contacts=500, size=200, repeats=1,
+                                     candidates=("numpy", "png"))
+    assert [r["renderer"] for r in rows] == ["numpy", "png"]
+    # the bench packing is a lattice cut to about n discs
+    assert all(250 < r["n"] <= 300 and r["contacts"] == 500 and r["size"] == 200
+               and r["ms_per_frame"] > 0 for r in rows)
