@@ -12,6 +12,7 @@ import csv
 import hashlib
 import json
 import math
+import shutil
 import signal
 import subprocess
 import sys
@@ -233,8 +234,17 @@ def test_ensemble_of_the_sweep(swept, tmp_path):
             assert d["z"]["flagged"] == bool(welch.pvalue < 0.05)
     md = [subprocess.run(CLI + ["ensemble", str(out), "--markdown"], capture_output=True,
                          text=True, timeout=TIMEOUT).stdout for _ in range(2)]
-    assert md[0] == md[1] and md[0].startswith("### friction=0.5: mean ± 95 % CI over 2 runs")
-    assert "| step | P* |" in md[0] and "### friction=10 − friction=0.5" in md[0]
+    assert md[0] == md[1] and md[0].startswith(
+        "### friction=0.5, void ratio and coordination (Figs. 2-4): mean ± 95 % CI over 2 runs")
+    assert "| step | P* |" in md[0] and "### friction=10 − friction=0.5, cell order" in md[0]
+    # the ensemble reads only the two small files: the same tables without the run folders
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for name in ("manifest.json", "sweep.csv"):
+        shutil.copy(out / name, bare / name)
+    res = subprocess.run(CLI + ["ensemble", str(bare), "--markdown"], capture_output=True,
+                         text=True, timeout=TIMEOUT)
+    assert res.returncode == 0 and res.stdout == md[0], res.stderr[-3000:]
     report = tmp_path / "ensemble.html"
     res = subprocess.run(CLI + ["ensemble", str(out), "--out", str(report)], capture_output=True,
                          text=True, timeout=TIMEOUT)
