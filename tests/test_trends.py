@@ -55,7 +55,7 @@ def test_the_paper_like_ensemble_reproduces_every_trend():
         assert v[("5 power law, α near 2 at low p", g)] == "reproduced"
         assert v[("5 towards exponential at the last steps", g)] == "reproduced"
         assert v[("6 ⟨b/a⟩ rises with p (all cells)", g)] == "reproduced"
-        assert v[("6 ⟨b/a⟩ rises with p (c=≥10)", g)] == "reproduced"
+        assert v[("6 ⟨b/a⟩ rises with p (c≥10)", g)] == "reproduced"
 
 
 def test_the_opposite_data_give_the_opposite_verdicts():

@@ -104,7 +104,8 @@ QUANTITIES: tuple[Quantity, ...] = (
     Quantity("large_cell_area", f"area share c≥{LARGE_ORDER}", "cells", large_cell_area_fraction),
     Quantity("aspect_ratio_mean", "⟨b/a⟩", "shape", lambda st: st.aspect_ratio_mean),
     Quantity("aspect_ratio_mean_c5", "⟨b/a⟩ c≥5", "shape", lambda st: st.aspect_ratio_mean_c5),
-    *(Quantity(f"ba_{lab.replace('>=', 'ge').replace('-', '_')}", f"c={lab.replace('>=', '≥')}",
+    *(Quantity(f"ba_{lab.replace('>=', 'ge').replace('-', '_')}",
+               "c≥" + lab[2:] if lab.startswith(">=") else "c=" + lab.replace("-", "–"),
                "shape", _ba_of_class(lab)) for lab in ("3", "4", "5", "6", "7-9", ">=10")),
     Quantity("tail_alpha", "α", "tail", lambda st: st.tail["alpha"]),
     Quantity("tail_xmin", "x_min", "tail", lambda st: st.tail["xmin"]),
@@ -345,7 +346,8 @@ def tables(groups: list[Group], markdown: bool = False, by: list[str] | None = N
             head = ["step", "P*", "runs"] + [q.label for q in qs]
             rows = [[str(s.index + 1), _num(s.P_star), str(s.runs)]
                     + [_cell(s.stats[q.name], s.runs) for q in qs] for s in per[g.label]]
-            parts.append(f"{title}{g.label}, {what}: mean ± 95 % CI over {len(g.runs)} runs "
+            runs = f"{len(g.runs)} run{'s' if len(g.runs) != 1 else ''}"
+            parts.append(f"{title}{g.label}, {what}: mean ± 95 % CI over {runs} "
                          f"({names})\n\n" + _render(head, rows, markdown))
     for a, b in compared(groups, by):
         for sec, what in SECTIONS.items():
