@@ -159,51 +159,55 @@ def _nested(flat: dict[str, Any]) -> dict[str, dict]:
     return out
 
 
+def _tables(raw: Any, where: str, table: str, keys: dict[str, type], form: str) -> list[tuple[str, dict]]:
+    """(its place in messages, the table) for each table of the array ``[[table]]``, each with
+    exactly ``keys`` of the given types."""
+    if not isinstance(raw, list) or not all(isinstance(t, dict) for t in raw):
+        raise SweepError(f"{where}: [[{table}]] must be an array of tables {form}")
+    out = []
+    for i, t in enumerate(raw, 1):
+        at = f"{where}: [[{table}]] #{i}"
+        extra = sorted(set(t) - set(keys))
+        if extra or not all(isinstance(t.get(k), kind) for k, kind in keys.items()):
+            raise SweepError(f"{at}: must hold exactly " + " and ".join(
+                f"a `{k}` ({'a string' if kind is str else 'a table'})" for k, kind in keys.items())
+                + (f" (unknown {extra})" if extra else ""))
+        out.append((at, t))
+    return out
+
+
+def _no_grid_keys(sets: dict, at: str, grid: dict, who: str) -> None:
+    clash = sorted(set(sets) & set(grid))
+    if clash:
+        raise SweepError(f"{at} set: {clash} are [grid] keys (they make the run names); "
+                         f"{who} may set only other keys")
+
+
 def _parse_cases(raw: Any, where: str, known: list[str], grid: dict) -> list[dict]:
-    if not isinstance(raw, list) or not all(isinstance(c, dict) for c in raw):
-        raise SweepError(f"{where}: [[case]] must be an array of tables "
-                         '{name = "...", set = {key = value}}')
     out, names = [], set()
-    for i, c in enumerate(raw, 1):
-        at = f"{where}: [[case]] #{i}"
-        extra = sorted(set(c) - {"name", "set"})
-        if extra or not isinstance(c.get("name"), str) or not isinstance(c.get("set"), dict):
-            raise SweepError(f"{at}: must hold exactly a `name` (a string) and a `set` table"
-                             + (f" (unknown {extra})" if extra else ""))
+    for at, c in _tables(raw, where, "case", {"name": str, "set": dict},
+                         '{name = "...", set = {key = value}}'):
         if not NAME_OK.match(c["name"]) or "=" in c["name"] or c["name"] in names:
             raise SweepError(f"{at}: name = {c['name']!r}: give a new name of letters, digits "
                              "and . _ + , - (it starts the run names)")
         names.add(c["name"])
         sets = _dotted(c["set"])
         _check_keys(sets, f"{at} set", known)
-        clash = sorted(set(sets) & set(grid))
-        if clash:
-            raise SweepError(f"{at} set: {clash} are [grid] keys (they make the run names); "
-                             "a case may set only other keys")
+        _no_grid_keys(sets, at, grid, "a case")
         out.append({"name": c["name"], "set": sets})
     return out
 
 
 def _parse_where(raw: Any, where: str, known: list[str], grid: dict) -> list[dict]:
-    if not isinstance(raw, list) or not all(isinstance(w, dict) for w in raw):
-        raise SweepError(f"{where}: [[where]] must be an array of tables "
-                         "{match = {key = value}, set = {key = value}}")
     out = []
-    for i, w in enumerate(raw, 1):
-        at = f"{where}: [[where]] #{i}"
-        extra = sorted(set(w) - {"match", "set"})
-        if extra or not isinstance(w.get("match"), dict) or not isinstance(w.get("set"), dict):
-            raise SweepError(f"{at}: must hold exactly a `match` and a `set` table"
-                             + (f" (unknown {extra})" if extra else ""))
+    for at, w in _tables(raw, where, "where", {"match": dict, "set": dict},
+                         "{match = {key = value}, set = {key = value}}"):
         match, sets = _dotted(w["match"]), _dotted(w["set"])
         if not match or not sets:
             raise SweepError(f"{at}: `match` and `set` may not be empty")
         _check_keys(match, f"{at} match", known)
         _check_keys(sets, f"{at} set", known)
-        clash = sorted(set(sets) & set(grid))
-        if clash:
-            raise SweepError(f"{at} set: {clash} are [grid] keys (they make the run names); "
-                             "[[where]] may set only other keys")
+        _no_grid_keys(sets, at, grid, "[[where]]")
         out.append({"match": match, "set": sets})
     return out
 
