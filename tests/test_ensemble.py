@@ -124,6 +124,13 @@ def test_load_runs_reads_manifest_and_csv_of_several_directories(tmp_path):
         ens.load_runs(tmp_path)
 
 
+def test_a_missing_marker_is_not_a_value():
+    run = ens.RunData("r", {}, {"static": np.array([1.0, -1.0, 0.0])})
+    got = [run.value(ens.BY_NAME["static"], i) for i in range(3)]
+    assert got[0] == 1.0 and np.isnan(got[1]) and got[2] == 0.0
+    assert ens.describe(got).mean == 0.5  # the share static among the load steps tested
+
+
 def test_compared_pairs_differ_in_one_key():
     runs = [ens.RunData(f"{mu}_{rule}_{s}", {"physics.friction": mu, "physics.min_separation_rule": rule,
                                              "system.seed": s}, {})

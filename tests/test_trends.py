@@ -67,8 +67,14 @@ def test_the_opposite_data_give_the_opposite_verdicts():
     assert v[("4 many triangles", "friction=10")] == "not reproduced"
     assert v[("4 large cells early, gone late", "friction=10")] == "not reproduced"
     assert v[("5 power law, α near 2 at low p", "friction=10")] == "not reproduced"
-    assert v[("5 towards exponential at the last steps", "friction=10")] == "not reproduced"
+    assert v[("5 towards exponential at the last steps", "friction=10")] == "not reproduced (no cut-off at the last step)"
     assert v[("6 ⟨b/a⟩ rises with p (all cells)", "friction=10")] == "not reproduced"
+
+
+def test_a_cut_off_at_every_step_is_no_change_towards_exponential():
+    v = _verdicts(_ensemble(prefers_exp=np.ones(7)))
+    assert v[("5 towards exponential at the last steps", "friction=0.5")] == (
+        "not reproduced (a cut-off already at the first step)")
 
 
 def test_scatter_larger_than_the_effect_is_said_so():

@@ -79,12 +79,14 @@ def _prefers(model: str) -> Callable[[LoadStepCells], float]:
 class Quantity:
     """An ensemble quantity: ``name`` (sweep.csv column, JSON key), ``label`` (tables, figures),
     ``section`` (the table it is shown in), and ``cell``: None for a load-step table column of
-    the same name, else the function of a load step's cells that gives it."""
+    the same name, else the function of a load step's cells that gives it; ``missing``: a
+    column value that stands for "not measured" (read as nan)."""
 
     name: str
     label: str
     section: str
     cell: Callable[[LoadStepCells], float] | None = None
+    missing: float | None = None  # a column value that means "not measured" (static: -1)
 
 
 SECTIONS = {"packing": "void ratio and coordination (Figs. 2-4)",
@@ -97,6 +99,8 @@ QUANTITIES: tuple[Quantity, ...] = (
     Quantity("e_union", "e_union", "packing"),
     Quantity("z", "z̄", "packing"),
     Quantity("z_without_rattlers", "z̄ (no rattlers)", "packing"),
+    Quantity("equilibrated", "share equilibrated", "packing"),
+    Quantity("static", "share static", "packing", missing=-1.0),  # -1: no hold test
     Quantity("z_pruned", "z̄ (cell graph)", "cells", lambda st: st.z),
     Quantity("c_mean", "c̄", "cells", lambda st: st.c_mean),
     Quantity("c_eq2", "2z̄/(z̄−2)", "cells", lambda st: float(mean_order_of_z(st.z))),
@@ -189,7 +193,8 @@ class RunData:
     def value(self, q: Quantity, i: int) -> float:
         """Quantity ``q`` at load step ``i`` (nan where the run does not have it)."""
         col = self.table.get(q.name)
-        return float(col[i]) if col is not None and i < len(col) else math.nan
+        v = float(col[i]) if col is not None and i < len(col) else math.nan
+        return math.nan if q.missing is not None and v == q.missing else v
 
 
 def _float(text: str) -> float:

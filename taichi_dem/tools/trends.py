@@ -23,8 +23,11 @@ with. The rules:
    not measured.
 5. P(v_c/v_g) a power law with exponent near 2 at low p, towards exponential at the last steps:
    alpha at the first load step ("reproduced" when its interval meets [2 - ALPHA_NEAR,
-   2 + ALPHA_NEAR]) and the share of runs whose preferred tail model is the exponential or the
-   truncated power law at the last load step ("reproduced" when at least half).
+   2 + ALPHA_NEAR]), and the share of runs whose preferred tail model has a cut-off (the
+   exponential or the truncated power law) at the first and at the last load step: "reproduced"
+   when it is at least half at the last step and below half at the first (a change from a power
+   law to a cut-off), "not reproduced" otherwise (with the reason: a cut-off already at the first
+   step, or none at the last).
 6. <b/a> increases with p, overall and at fixed order: the slope d<b/a>/d log10(p_ext) per run
    (least squares over the load steps), for all cells and per order class; "reproduced" when its
    interval lies above 0, "not reproduced" below 0, else "not distinguishable from scatter".
@@ -138,7 +141,9 @@ def trend_rows(groups: list[Group]) -> list[list[str]]:
         rows.append(["5 towards exponential at the last steps", g.label,
                      "share of runs preferring the exponential or truncated power law, first; "
                      "last step", f"{share[0]:.2f}; {share[1]:.2f}",
-                     READ[1] if share[1] >= 0.5 else READ[-1]])
+                     READ[1] if share[1] >= 0.5 > share[0] else
+                     f"{READ[-1]} (a cut-off already at the first step)" if share[0] >= 0.5 else
+                     f"{READ[-1]} (no cut-off at the last step)"])
         for q in [q for q in QUANTITIES if q.section == "shape" and q.name != "aspect_ratio_mean_c5"]:
             s = describe([_fit(np.log10(r.table["p_ext"]), _col(r, q.name), 1)[0][0] for r in g.runs])
             what = "all cells" if q.name == "aspect_ratio_mean" else q.label
