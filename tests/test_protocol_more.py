@@ -17,6 +17,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import imageio.v3 as iio
@@ -31,6 +32,7 @@ from taichi_dem.pictures import postprocess
 from taichi_dem.pictures.render import render_snapshot
 from taichi_dem.protocol.initial import random_loose, thermal_velocities
 from taichi_dem.protocol.oedometer import Oedometer
+from taichi_dem.tools.sweep import load_sweep
 from taichi_dem.storage.reader import RunReader
 
 HERE = Path(__file__).parent
@@ -176,13 +178,18 @@ def no_compute(monkeypatch):
 
 
 @pytest.mark.parametrize("flag, value, match", [
-    ("--threads", "0", r"\[backend\] threads = 0: must be >= 1"),
+    ("--threads", "0", r"--threads: 0 is not allowed: must be >= 1"),  # by the argument parser
     ("--arch", "tpu", r"\[backend\] arch = 'tpu': allowed \('cpu', 'cuda', 'vulkan', 'gpu'\)"),
 ])
 def test_bad_backend_override_is_refused_before_compute(tmp_path, capsys, no_compute, flag,
                                                         value, match):
     cfg_path = _write(tmp_path, "small", SMALL)
-    assert cli.main(["run", str(cfg_path), "--out", str(tmp_path / "out"), flag, value]) == 2
+    argv = ["run", str(cfg_path), "--out", str(tmp_path / "out"), flag, value]
+    try:
+        rc = cli.main(argv)
+    except SystemExit as exc:  # argparse's own refusal
+        rc = exc.code
+    assert rc == 2
     assert re.search(match, capsys.readouterr().err)
     assert not (tmp_path / "out" / "run.h5").exists()
 
@@ -307,7 +314,12 @@ def test_reader_processes_read_the_live_run_file(tmp_path):
 
 
 # ---------------------------------------------------------------------------------- configs
-SHIPPED = sorted((ROOT / "runs").glob("*.toml"))
+def _is_sweep(path: Path) -> bool:
+    return "base" in tomllib.loads(path.read_text())
+
+
+SHIPPED = sorted(p for p in (ROOT / "runs").glob("*.toml") if not _is_sweep(p))
+SWEEPS = sorted(p for p in (ROOT / "runs").glob("*.toml") if _is_sweep(p))
 
 
 def test_every_shipped_config_is_found():
@@ -315,6 +327,12 @@ def test_every_shipped_config_is_found():
     for script in (ROOT / "runs").glob("*.sh"):  # the scripts run shipped configs
         for name in re.findall(r"runs/(\w+\.toml)", script.read_text()):
             assert (ROOT / "runs" / name).is_file(), (script.name, name)
+
+
+@pytest.mark.parametrize("path", SWEEPS, ids=[p.name for p in SWEEPS])
+def test_shipped_sweep_files_validate(path):
+    sweep = load_sweep(path)  # every run's config through the normal validation
+    assert sweep.runs and all(r.config.system.n in (900, 9000) for r in sweep.runs)
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])
