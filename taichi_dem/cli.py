@@ -120,6 +120,8 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--retries", type=_count(0), default=2,
                     help="times a run whose process or worker died is tried again (resumed)")
     sw.add_argument("--dry-run", action="store_true", help="print the runs and their estimate, run nothing")
+    sw.add_argument("--only", nargs="+", default=None, metavar="RUN",
+                    help="run (or finish) only these runs of the sweep; the others are left as they are")
     sw.add_argument("--quiet", action="store_true", help="no progress output")
     sw.add_argument("--json", action="store_true", help="one JSON object per run on stdout")
     sw.add_argument("--tls-ca-file", default=None, help="CA certificate (PEM) of the scheduler's TLS")

@@ -101,6 +101,18 @@ set = { "output.render" = true }
                                 "physics.min_separation_rule", "physics.friction_bound", "output.render"]
 
 
+def test_only_names_runs_of_the_sweep(tmp_path, capsys):
+    from taichi_dem.tools.sweep_run import check_only
+
+    p = _files(tmp_path, 'base = "base.toml"\n[grid]\n"system.seed" = [1, 2]\n')
+    sw = load_sweep(p)
+    assert check_only(sw, None) is None and check_only(sw, ["seed=2"]) == {"seed=2"}
+    with pytest.raises(ValueError, match=r"--only \['seed=3'\]: not runs of .*\['seed=1', 'seed=2'\]"):
+        check_only(sw, ["seed=3"])
+    assert cli.main(["sweep", str(p), "--out", str(tmp_path / "out"), "--only", "seed=3"]) == 2
+    assert "--only ['seed=3']" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
 def test_names_and_labels():
     assert format_value(10.0) == "10" and format_value(0.5) == "0.5" and format_value(1e-5) == "1e-05"
     assert format_value([0.02, 0.04]) == "0.02,0.04" and format_value(True) == "true"

@@ -266,12 +266,24 @@ class _Status:
                            fraction=n["done"] / len(self.m.runs))
 
 
+def check_only(sweep: Sweep, only) -> set[str] | None:
+    """The run names of ``--only`` (None: all runs); ValueError naming the unknown ones."""
+    if only is None:
+        return None
+    names = [r.name for r in sweep.runs]
+    unknown = [n for n in only if n not in names]
+    if unknown:
+        raise ValueError(f"--only {unknown}: not runs of {sweep.path}; its runs are {names}")
+    return set(only)
+
+
 def run_sweep(sweep: Sweep, out: Path, scheduler=None, workers=None, threads: int = 1,
               retries: int = 2, tls=None, quiet: bool = False, as_json: bool = False,
-              stdout=None) -> int:
-    """Run (or finish) every run of ``sweep`` into ``out`` (module docstring; ``as_json``: one
-    JSON object per run on ``stdout`` at the end); returns the exit code: OK when every run is
-    done, FAILED otherwise."""
+              stdout=None, only: set[str] | None = None) -> int:
+    """Run (or finish) every run of ``sweep`` into ``out``, or only the runs named in ``only``
+    (the others are left as they are; module docstring; ``as_json``: one JSON object per run on
+    ``stdout`` at the end); returns the exit code: OK when every run is done, FAILED
+    otherwise."""
     out.mkdir(parents=True, exist_ok=True)
     manifest = Manifest(out, sweep)
     tables, specs = {}, {}
@@ -283,7 +295,7 @@ def run_sweep(sweep: Sweep, out: Path, scheduler=None, workers=None, threads: in
         if run_state(run, run_dir) == "done":
             entry["status"] = "done"
             tables[run.name] = _read_table(run_dir)
-        else:
+        elif only is None or run.name in only:
             specs[run.name] = dict(name=run.name, dir=str(run_dir.resolve()), threads=threads,
                                    config=str(config_path.resolve()),
                                    render=run.config.output.render)
@@ -315,13 +327,15 @@ def run_sweep(sweep: Sweep, out: Path, scheduler=None, workers=None, threads: in
         publish()
         progress.close()
     entries = [manifest.runs[r.name] for r in sweep.runs]
-    bad = [e["name"] for e in entries if e["status"] != "done"]
+    bad = [e["name"] for e in entries if e["status"] != "done" and (only is None or e["name"] in only)]
+    left = [e["name"] for e in entries if e["status"] != "done" and e["name"] not in bad]
     if as_json:
         for e in entries:
             print(json.dumps(e, default=list), file=stdout or sys.stdout)
     if not quiet:
         print(f"sweep: {len(entries) - len(bad)}/{len(entries)} runs done in {out}"
-              + (f"; not done: {', '.join(bad)} (see {out / MANIFEST})" if bad else ""),
+              + (f"; not done: {', '.join(bad)} (see {out / MANIFEST})" if bad else "")
+              + (f"; left out by --only: {', '.join(left)}" if left else ""),
               file=sys.stderr)
     return exitcodes.FAILED if bad else exitcodes.OK
 
@@ -366,6 +380,7 @@ def _execute(sweep, out, specs, manifest, tables, progress, publish, invocation,
 def sweep_command(args) -> int:
     """``taichi-dem sweep SWEEP.toml --out DIR [...]`` (cli.py parses the arguments)."""
     sweep = load_sweep(args.sweep_file)  # every run validated: nothing written before
+    only = check_only(sweep, args.only)
     tls = security(args.tls_ca_file, args.tls_cert, args.tls_key)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -380,4 +395,4 @@ def sweep_command(args) -> int:
             return dry_run(sweep, out, workers, args.json, stdout)
         return run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers,
                          threads=args.threads_per_run, retries=args.retries, tls=tls,
-                         quiet=args.quiet, as_json=args.json, stdout=stdout)
+                         quiet=args.quiet, as_json=args.json, stdout=stdout, only=only)
