@@ -105,3 +105,17 @@ def test_runs_without_cells_are_left_out_of_the_cell_trends():
     v = _verdicts(ens.group_runs(runs))
     assert v[("4 large cells early, gone late", "friction=10")] == "reproduced"  # 4 runs
     assert v[("4 large cells early, gone late", "friction=0.5")] == "reproduced"  # the other 2
+
+
+def test_one_run_gives_no_verdict_that_needs_an_interval():
+    runs = [r for g in _ensemble() for r in g.runs]
+    one = [r for r in runs if r.config["physics.friction"] == 0.5] + runs[-1:]  # mu = 10: 1 run
+    rows = trends.trend_rows(ens.group_runs(one))
+    v = {(r[0], r[1]): r[4] for r in rows}
+    assert v[("2 lower μ, more contacts", "friction=0.5 − friction=10")] == trends.FEW
+    assert v[("1 friction barely changes e", "friction=10 − friction=0.5")] == trends.FEW
+    for t in ("4 many triangles", "4 large cells early, gone late", "5 power law, α near 2 at low p",
+              "6 ⟨b/a⟩ rises with p (all cells)"):
+        assert v[(t, "friction=10")] == trends.FEW, t
+        assert v[(t, "friction=0.5")] != trends.FEW, t
+    assert all("|" not in cell for r in rows for cell in r)  # Markdown table cells

@@ -4,7 +4,8 @@ Each trend is reduced to numbers per run (a fit over the load steps, or a value 
 step), then to a mean with its 95 % Student-t interval over the runs of a group, or a
 difference between two groups with its Welch interval (:mod:`.ensemble`); the verdict follows
 from the interval by the rule written next to it, so the reading can be checked and argued
-with. The rules:
+with. A rule that needs an interval says "too few runs" where a group has fewer than two runs.
+The rules:
 
 1. e - log p close to a straight line: the quadratic fit e = a + b x + c x^2, x = log10(p_ext),
    per run; "reproduced" when the straight fit leaves R^2 >= R2_STRAIGHT in every run. Friction
@@ -48,6 +49,7 @@ IDENTITY_TOL = 1e-9
 ALPHA_NEAR = 0.2
 CUTOFF_MODELS = ("exponential", "truncated_power_law")
 READ = {1: "reproduced", 0: "not distinguishable from scatter", -1: "not reproduced"}
+FEW = "too few runs for an interval (n < 2)"
 
 
 def _ci(s: Stat) -> str:
@@ -104,38 +106,41 @@ def trend_rows(groups: list[Group]) -> list[list[str]]:
         de = [welch(p.stats["e"], q.stats["e"]) for p, q in zip(sa, sb)]
         drop = abs(sa[0].stats["e"].mean - sa[-1].stats["e"].mean)
         k = int(np.nanargmax([abs(d.diff) for d in de]))
-        small = abs(de[k].diff) + (de[k].ci95 if math.isfinite(de[k].ci95) else 0) < FRICTION_SMALL * drop
+        small = abs(de[k].diff) + de[k].ci95 < FRICTION_SMALL * drop
         rows.append(["1 friction barely changes e", f"{b.label} − {a.label}",
                      f"largest Δe (step {k + 1}); drop of e over the program",
                      f"{de[k].diff:.3g} ± {de[k].ci95:.2g}; {drop:.3g}",
-                     READ[1] if small else f"{READ[-1]} (|Δe| + CI ≥ {FRICTION_SMALL:g} × the drop)"])
+                     FEW if not math.isfinite(de[k].ci95) else READ[1] if small else
+                     f"{READ[-1]} (Δe + its CI ≥ {FRICTION_SMALL:g} × the drop)"])
         dz = [welch(q.stats["z"], p.stats["z"]) for p, q in zip(sa, sb)]  # low mu minus high mu
         signs = [_sign(d.diff - d.ci95, d.diff + d.ci95) for d in dz]
         steps = {v: [str(i + 1) for i, s in enumerate(signs) if s == v] for v in (1, 0, -1)}
-        verdict = "; ".join(f"{READ[v]} at steps {', '.join(steps[v])}" for v in (1, 0, -1) if steps[v])
+        verdict = ("; ".join(f"{READ[v]} at steps {', '.join(steps[v])}" for v in (1, 0, -1) if steps[v])
+                   if all(math.isfinite(d.ci95) for d in dz) else FEW)
         rows.append(["2 lower μ, more contacts", f"{a.label} − {b.label}",
                      "Δz̄ per load step", ", ".join(f"{d.diff:.3f} ± {d.ci95:.2g}" for d in dz), verdict])
     dev = max(float(np.nanmax(np.abs(_col(r, "c_mean") - _col(r, "c_eq2")), initial=0.0))
               for g in groups for r in g.runs)
-    rows.append(["3 c̄ = 2z̄/(z̄ − 2)", "all runs", "max |c̄ − 2z̄/(z̄ − 2)| over runs and steps",
+    rows.append(["3 c̄ = 2z̄/(z̄ − 2)", "all runs", "largest deviation of c̄ from 2z̄/(z̄ − 2), all runs and steps",
                  f"{dev:.2g}", READ[1] if dev < IDENTITY_TOL else READ[-1]])
     for g in groups:
         st = group_stats(g)
         p3 = [s.stats["triangle_fraction"] for s in (st[0], st[-1])]
         many = all(_sign(s.mean - s.ci95 - 0.5, s.mean + s.ci95 - 0.5) == 1 for s in p3)
         rows.append(["4 many triangles", g.label, "P(c = 3) at the first; last step",
-                     f"{_ci(p3[0])}; {_ci(p3[1])}", READ[1] if many else READ[-1]])
+                     f"{_ci(p3[0])}; {_ci(p3[1])}",
+                     FEW if len(g.runs) < 2 else READ[1] if many else READ[-1]])
         gone = _per_run(g, lambda r: _col(r, "large_cell_area")[-1] - _col(r, "large_cell_area")[0])
         first = describe([_col(r, "large_cell_area")[0] for r in g.runs])
         rows.append(["4 large cells early, gone late", g.label,
                      "area share of c ≥ 10 at the first step; last minus first",
                      f"{_ci(first)}; {_ci(gone)}",
-                     READ[_sign(-gone.mean - gone.ci95, -gone.mean + gone.ci95)]])
+                     FEW if gone.n < 2 else READ[_sign(-gone.mean - gone.ci95, -gone.mean + gone.ci95)]])
         alpha = st[0].stats["tail_alpha"]
         near = (math.isfinite(alpha.ci95) and alpha.mean - alpha.ci95 <= 2 + ALPHA_NEAR
                 and alpha.mean + alpha.ci95 >= 2 - ALPHA_NEAR)
         rows.append(["5 power law, α near 2 at low p", g.label, "α at the first step",
-                     _ci(alpha), READ[1] if near else READ[-1]])
+                     _ci(alpha), FEW if alpha.n < 2 else READ[1] if near else READ[-1]])
         share = [float(np.nansum([s.stats[f"tail_prefers_{m}"].mean for m in CUTOFF_MODELS]))
                  for s in (st[0], st[-1])]
         rows.append(["5 towards exponential at the last steps", g.label,
@@ -148,7 +153,7 @@ def trend_rows(groups: list[Group]) -> list[list[str]]:
             s = describe([_fit(np.log10(r.table["p_ext"]), _col(r, q.name), 1)[0][0] for r in g.runs])
             what = "all cells" if q.name == "aspect_ratio_mean" else q.label
             rows.append([f"6 ⟨b/a⟩ rises with p ({what})", g.label, "d⟨b/a⟩/dlog10 p",
-                         _ci(s), READ[_sign(s.mean - s.ci95, s.mean + s.ci95)]])
+                         _ci(s), FEW if s.n < 2 else READ[_sign(s.mean - s.ci95, s.mean + s.ci95)]])
     return rows
 
 
