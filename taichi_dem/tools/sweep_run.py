@@ -333,7 +333,7 @@ def run_sweep(sweep: Sweep, out: Path, scheduler=None, workers=None, threads: in
         for e in entries:
             print(json.dumps(e, default=list), file=stdout or sys.stdout)
     if not quiet:
-        print(f"sweep: {len(entries) - len(bad)}/{len(entries)} runs done in {out}"
+        print(f"sweep: {len(entries) - len(bad) - len(left)}/{len(entries)} runs done in {out}"
               + (f"; not done: {', '.join(bad)} (see {out / MANIFEST})" if bad else "")
               + (f"; left out by --only: {', '.join(left)}" if left else ""),
               file=sys.stderr)
