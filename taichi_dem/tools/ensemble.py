@@ -392,10 +392,10 @@ def json_lines(groups: list[Group], by: list[str] | None = None) -> list[str]:
     return out
 
 
-def ensemble_text(args) -> str:
+def ensemble_text(args, groups: list[Group] | None = None) -> str:
     """What ``taichi-dem ensemble`` prints for ``args`` (sweep_dirs, by, json, markdown, trends),
-    the report aside."""
-    groups = group_runs(load_runs(args.sweep_dirs), args.by)
+    the report aside; ``groups``: the runs already loaded and grouped."""
+    groups = groups if groups is not None else group_runs(load_runs(args.sweep_dirs), args.by)
     if args.json:
         return "".join(line + "\n" for line in json_lines(groups, args.by))
     if args.trends:
@@ -408,10 +408,10 @@ def ensemble_text(args) -> str:
 def ensemble_command(args) -> int:
     """``taichi-dem ensemble DIR [DIR ...] [--by KEY ...] [--json] [--markdown] [--trends]
     [--out REPORT.html]``."""
-    print(ensemble_text(args), end="")
+    groups = group_runs(load_runs(args.sweep_dirs), args.by)  # read once: tables and report
+    print(ensemble_text(args, groups), end="")
     if args.out:
         from taichi_dem.tools.ensemble_report import write_report  # matplotlib: lazy
 
-        groups = group_runs(load_runs(args.sweep_dirs), args.by)
         print(f"wrote {write_report(groups, args.out, ', '.join(args.sweep_dirs))}")
     return 0
