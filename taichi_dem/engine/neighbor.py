@@ -38,6 +38,10 @@ import taichi as ti
 
 from taichi_dem.engine import backend
 
+REBUILT = 0  # codes of NeighborList.rebuild_fused
+BAD_BOX = 1
+OVERFLOW = 2
+
 
 def grid_shape(box, r_list: float, max_cells: tuple[int, int]) -> tuple[int, int]:
     """Cells per axis for a box (Lx, Ly) (m): floor(L / r_list), 1 if that is < 3, capped."""
@@ -196,7 +200,67 @@ class NeighborList:
         self._reset_reference(position, box, rate)
         self.rebuilds += 1
 
+    def rebuild(self, position, box, rate) -> int:
+        """:meth:`keep_previous` and :meth:`build` in one kernel launch (serial lists only;
+        the Python round trips of the multi-kernel build cost ~2.8 ms per rebuild at N = 900,
+        measured, against ~40 steps between rebuilds of a loose sample). Returns REBUILT, or
+        BAD_BOX (nothing done: the caller reports the box). An overflowing buffer is grown by
+        the multi-kernel :meth:`build`, after the fused kernel has kept the previous list."""
+        code = self.rebuild_kernel(position, box, rate, self.slot_j, self.slots, self.pb,
+                                   self.pb.capacity - self.block)
+        if code == BAD_BOX:
+            return code
+        if code == OVERFLOW:
+            self.build(position, box, rate, box.to_numpy().astype(np.float64))
+        else:
+            self.rebuilds += 1
+        return REBUILT
+
+    def finish_overflowed(self, position, box, rate):
+        """Complete a rebuild that the fused function left at OVERFLOW (the previous list is
+        already kept): the multi-kernel build, which grows the buffers."""
+        self.build(position, box, rate, box.to_numpy().astype(np.float64))
+
     # ------------------------------------------------------------------ kernels
+    @ti.kernel
+    def rebuild_kernel(self, position: ti.template(), box: ti.template(), rate: ti.template(),
+                       slot_j: ti.template(), slots: ti.i32, pb: ti.template(),
+                       capacity: ti.i32) -> ti.i32:
+        return self.rebuild_fused(position, box, rate, slot_j, slots, pb, capacity)
+
+    @ti.func
+    def rebuild_fused(self, position: ti.template(), box: ti.template(), rate: ti.template(),
+                      slot_j: ti.template(), slots, pb: ti.template(), capacity):
+        """The whole rebuild of a serial list inside a kernel (same loops, same order as
+        keep_previous + build, so the same bits): grid shape and box check, previous list kept,
+        binning, half list, history transfer, j-list, reference. Returns REBUILT; BAD_BOX (a box
+        length not finite or below 2 r_list: nothing changed); OVERFLOW (the previous list is
+        kept, the new one does not fit: :meth:`finish_overflowed` grows the buffers)."""
+        L = box[None]
+        r_list = ti.cast(self.r_list, ti.f64)
+        lx = ti.cast(L[0], ti.f64)
+        ly = ti.cast(L[1], ti.f64)
+        code = BAD_BOX
+        if (lx >= 2.0 * r_list and ly >= 2.0 * r_list and not ti.math.isinf(lx)
+                and not ti.math.isinf(ly)):
+            # grid_shape(): floor(L / r_list) capped per axis, 1 if that is < 3
+            ncx = ti.min(ti.cast(ti.floor(lx / r_list), ti.i32), self.max_cells[0])
+            ncy = ti.min(ti.cast(ti.floor(ly / r_list), ti.i32), self.max_cells[1])
+            ncx = ti.select(ncx < 3, 1, ncx)
+            ncy = ti.select(ncy < 3, 1, ncy)
+            self._copy_to_old_f(pb)
+            self._identity_map_f()
+            self._bin(position, L, self.n, ncx, ncy)
+            got = self._half_list(position, L, self.n, ncx, ncy, slot_j, slots, pb, capacity)
+            code = OVERFLOW
+            if got[0] <= capacity and got[1] <= slots:
+                self.npairs[None] = got[0]
+                self._transfer_history_f(pb)
+                self._build_jlist_f(pb)
+                self._reset_reference_f(position, box, rate)
+                code = REBUILT
+        return code
+
     # ``bin`` and ``half_list`` work on the first n <= self.n discs (the list's own builds use
     # all of them): the grid tests run discs of many counts through one compiled list.
     @ti.kernel
@@ -204,7 +268,10 @@ class NeighborList:
             ncy: ti.i32):
         """Counting sort of discs 0..n-1 into ncx x ncy cells: the disc slots of cell c are
         cell_items[cell_start[c]:cell_start[c+1]], in increasing order (stable, deterministic)."""
-        L = box[None]
+        self._bin(position, box[None], n, ncx, ncy)
+
+    @ti.func
+    def _bin(self, position: ti.template(), L, n, ncx, ncy):
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             p = position[i]
@@ -240,7 +307,11 @@ class NeighborList:
         list. Returns (number of pairs, largest per-disc count): a count > ``slots`` or a total
         > ``capacity`` means overflow; nothing past either bound was written.
         """
-        L = box[None]
+        return self._half_list(position, box[None], n, ncx, ncy, slot_j, slots, pb, capacity)
+
+    @ti.func
+    def _half_list(self, position: ti.template(), L, n, ncx, ncy, slot_j: ti.template(), slots,
+                   pb: ti.template(), capacity):
         r_list = ti.cast(self.r_list, ti.f64)  # an f64 value, also in f32 runs
         r2 = r_list * r_list
         sx = 1 if ncx >= 3 else 0
@@ -282,6 +353,10 @@ class NeighborList:
 
     @ti.kernel
     def _copy_to_old(self, pb: ti.template()):
+        self._copy_to_old_f(pb)
+
+    @ti.func
+    def _copy_to_old_f(self, pb: ti.template()):
         ti.loop_config(serialize=self.serial)
         for i in range(self.n + 1):
             self.old_start[i] = self.pair_start[i]
@@ -299,12 +374,20 @@ class NeighborList:
 
     @ti.kernel
     def _identity_map(self):
+        self._identity_map_f()
+
+    @ti.func
+    def _identity_map_f(self):
         ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self.old_of_new[i] = i
 
     @ti.kernel
     def _transfer_history(self, pb: ti.template()):
+        self._transfer_history_f(pb)
+
+    @ti.func
+    def _transfer_history_f(self, pb: ti.template()):
         """New pair (a, b) takes the stretch of the same discs in the previous list, if any."""
         ti.loop_config(serialize=self.serial)
         for k in range(self.npairs[None]):
@@ -330,6 +413,10 @@ class NeighborList:
 
     @ti.kernel
     def _build_jlist(self, pb: ti.template()):
+        self._build_jlist_f(pb)
+
+    @ti.func
+    def _build_jlist_f(self, pb: ti.template()):
         """CSR of the pairs in which each disc is the second member (serial, deterministic)."""
         ti.loop_config(serialize=self.serial)
         for i in range(self.n + 1):
@@ -351,6 +438,10 @@ class NeighborList:
 
     @ti.kernel
     def _reset_reference(self, position: ti.template(), box: ti.template(), rate: ti.template()):
+        self._reset_reference_f(position, box, rate)
+
+    @ti.func
+    def _reset_reference_f(self, position: ti.template(), box: ti.template(), rate: ti.template()):
         ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self.x_ref[i] = position[i]

@@ -38,7 +38,9 @@ a watchdog restores the chunk start and continues with the serial kernel). A chu
 step count, when the neighbour list must be rebuilt, on an error, or (if asked) when the
 equilibrium criteria have held for a window. The rebuild (discs sorted by cell every
 ``numerics.sort_every`` rebuilds, tangential history carried across) is done at the start of the
-next chunk. All three kernels give bitwise identical results on the CPU, on any thread count:
+next chunk; the serial kernel does a rebuild that does not sort inside the chunk, in one fused
+function (``NeighborList.rebuild_fused``: the same loops, so the same bits), which saves the return
+to Python and ~10 kernel launches per rebuild (a loose sample rebuilds every ~40 steps). All three kernels give bitwise identical results on the CPU, on any thread count:
 every quantity has one expression and every sum one order.
 
 This module is over 500 lines: it is one ``@ti.data_oriented`` class whose step kernels, state
@@ -57,7 +59,7 @@ from taichi_dem.engine.controller import EquilibriumCriteria, servo_rate
 from taichi_dem.engine.forces import (dlvo_force, dlvo_force_tabulated, dlvo_table_np,
                                      friction_normal_force, normal_contact_force, tangential_force)
 from taichi_dem.engine.model import Model, build_model, warn_stderr
-from taichi_dem.engine.neighbor import NeighborList, min_image_inside
+from taichi_dem.engine.neighbor import BAD_BOX, OVERFLOW, REBUILT, NeighborList, min_image_inside
 from taichi_dem.geometry import minimum_image, unit_tangent
 from taichi_dem.state import Contacts, State
 
@@ -389,7 +391,16 @@ class Simulation:
                     self._leave_team()
                     continue
             elif self.kernel == "serial":
-                k = self._advance_serial(self.nl.pb, want, int(stop_when_calm))
+                nl = self.nl
+                r = nl.rebuilds % self.sort_every
+                free = 0 if r == 0 else self.sort_every - r  # rebuilds before a sorting one
+                got = self._advance_serial(nl.pb, nl.slot_j, want, int(stop_when_calm), nl.slots,
+                                           nl.pb.capacity - nl.block, free)
+                k = int(got[0])
+                nl.rebuilds += int(got[1])
+                if got[2] == OVERFLOW:  # an inline rebuild kept the old list, the new overflowed
+                    nl.finish_overflowed(self.position, self.box, self.rate)
+                    self._stop[None] = self._stop[None] & ~STOP_REBUILD
             else:
                 k = 0
                 while k < want:
@@ -490,6 +501,11 @@ class Simulation:
         """Rebuild the neighbour list, first sorting the discs by cell if ``sort``; the
         tangential history is carried across (``keep_old``: set_state loaded the previous
         list)."""
+        if self.serial and not sort and not keep_old:  # one kernel launch (NeighborList.rebuild)
+            if self.nl.rebuild(self.position, self.box, self.rate) == BAD_BOX:
+                self._check_box(self.box.to_numpy().astype(np.float64))  # raises, naming the box
+                raise AssertionError("the fused rebuild refused a box that _check_box accepts")
+            return
         box = self.box.to_numpy().astype(np.float64)
         self._check_box(box)
         if not keep_old:
@@ -744,17 +760,32 @@ class Simulation:
 
     # ------------------------------------------------------------------ kernels
     @ti.kernel
-    def _advance_serial(self, pb: ti.template(), max_steps: ti.i32, stop_calm: ti.i32) -> ti.i32:
+    def _advance_serial(self, pb: ti.template(), slot_j: ti.template(), max_steps: ti.i32,
+                        stop_calm: ti.i32, slots: ti.i32, capacity: ti.i32,
+                        free: ti.i32) -> ti.types.vector(3, ti.i32):
+        """Up to max_steps steps. A rebuild that falls inside the chunk and does not sort (at
+        most ``free`` of them) is done here, between two steps, exactly as the next chunk would
+        start with it (the same function, so the same bits) but without the return to Python.
+        Returns (steps done, inline rebuilds, last rebuild code: OVERFLOW means the caller
+        completes it)."""
         done = 0
+        inline = 0
+        last = REBUILT
         while done < max_steps:
             self._kick_drift_all()
             self._pair_forces_all(pb, self.dt)
             self._kick_check(pb, 0, self.n)
             self._end_of_step(pb, stop_calm)
             done += 1
+            if self._stop[None] == STOP_REBUILD and inline < free and done < max_steps:
+                last = self.nl.rebuild_fused(self.position, self.box, self.rate, slot_j, slots,
+                                             pb, capacity)
+                if last == REBUILT:
+                    inline += 1
+                    self._stop[None] = 0
             if self._stop[None] != 0:
                 break
-        return done
+        return ti.Vector([done, inline, last])
 
     @ti.kernel
     def _advance_persistent(self, pb: ti.template(), max_steps: ti.i32, stop_calm: ti.i32) -> ti.i32:
