@@ -136,10 +136,14 @@ def _parser() -> argparse.ArgumentParser:
     en.add_argument("--by", nargs="+", default=None, metavar="KEY",
                     help="group by these dotted config keys only (default: every key that differs "
                     "between runs, but system.seed, [output] and [backend])")
-    en.add_argument("--json", action="store_true", help="one JSON object per group and load step")
+    what = en.add_mutually_exclusive_group()
+    what.add_argument("--json", action="store_true", help="one JSON object per group and load step")
+    what.add_argument("--trends", action="store_true",
+                      help="the paper's six trends tested on the ensemble, with verdicts (Markdown)")
+    what.add_argument("--effects", action="store_true",
+                      help="each one-key change (a case against the default, the friction) in "
+                      "units of the seed scatter, per load step (tools/effects.py)")
     en.add_argument("--markdown", action="store_true", help="the tables as Markdown")
-    en.add_argument("--trends", action="store_true",
-                    help="the paper's six trends tested on the ensemble, with verdicts (Markdown)")
     en.add_argument("--out", default=None, help="REPORT.html with Figs. 2, 4, 5, 12 and error bars")
     return p
 

@@ -33,7 +33,7 @@ from __future__ import annotations
 import csv
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import combinations
 from pathlib import Path
 from typing import Callable
@@ -189,6 +189,7 @@ class RunData:
     name: str
     config: dict
     table: dict[str, np.ndarray]
+    base: dict = field(default_factory=dict)  # the sweep's base config, flattened
 
     def value(self, q: Quantity, i: int) -> float:
         """Quantity ``q`` at load step ``i`` (nan where the run does not have it)."""
@@ -232,7 +233,7 @@ def load_runs(sweep_dirs) -> list[RunData]:
             if not got:
                 continue
             cols = {k: np.array([_float(r[k]) for r in got]) for k in got[0] if k != "run"}
-            out.append(RunData(prefix + entry["name"], {**base, **entry["overrides"]}, cols))
+            out.append(RunData(prefix + entry["name"], {**base, **entry["overrides"]}, cols, base))
     if not out:
         raise FileNotFoundError(f"{', '.join(map(str, dirs))}: no run has a load step in "
                                 f"{CSV_FILE} yet")
@@ -402,12 +403,16 @@ def ensemble_text(args, groups: list[Group] | None = None) -> str:
         from taichi_dem.tools.trends import trends_markdown
 
         return trends_markdown(groups)
+    if getattr(args, "effects", False):
+        from taichi_dem.tools.effects import effects_text
+
+        return effects_text(groups, groups[0].runs[0].base, markdown=args.markdown)
     return tables(groups, markdown=args.markdown, by=args.by)
 
 
 def ensemble_command(args) -> int:
     """``taichi-dem ensemble DIR [DIR ...] [--by KEY ...] [--json] [--markdown] [--trends]
-    [--out REPORT.html]``."""
+    [--effects] [--out REPORT.html]``."""
     groups = group_runs(load_runs(args.sweep_dirs), args.by)  # read once: tables and report
     print(ensemble_text(args, groups), end="")
     if args.out:
