@@ -58,3 +58,14 @@ def test_cells_and_render_rows():
     # the bench packing is a lattice cut to about n discs
     assert all(250 < r["n"] <= 300 and r["contacts"] == 500 and r["size"] == 200
                and r["ms_per_frame"] > 0 for r in rows)
+
+
+def test_sweep_benchmark_lays_out_the_runs_as_the_sweep_hands_them_out():
+    """bench_sweep's overhead per run subtracts the longest worker chain of the runs' own walls,
+    handed out in order to the worker that frees first."""
+    from taichi_dem.tools.bench_sweep import list_schedule
+
+    assert list_schedule([188.0, 195.0, 220.0, 224.0], 2) == (419.0, 2)  # 195 + 224
+    assert list_schedule([5.0, 1.0, 1.0, 1.0], 2) == (5.0, 1)
+    assert list_schedule([1.0, 1.0, 1.0], 1) == (3.0, 3)
+    assert list_schedule([2.0, 3.0], 4) == (3.0, 1)

@@ -3,9 +3,15 @@
 The same ``runs`` runs of ``runs/quick.toml`` (seeds 1..runs) twice: one after another, each
 ``taichi-dem run`` alone, then as one ``taichi-dem sweep`` on a local cluster of ``workers``
 workers. Reported: the wall time of each, the speed-up (sequential total / sweep wall), the
-cluster start time, and the scheduler overhead per run: the time a worker spends outside the
-simulation processes, (sweep wall - cluster start - sum of the runs' process walls / workers) /
-(runs / workers) (an upper bound: it also holds the load imbalance of unequal runs).
+cluster start time, and the scheduler overhead per run: the time the sweep spends outside the
+simulation processes. The processes' own walls (``run_process_s``, from the manifest) are laid
+out as the sweep hands them out, in order, each to the worker that frees first; the longest
+worker chain of that schedule is what the processes alone need, and the overhead per run is
+(sweep wall - cluster start - that chain) / (runs on that chain). ``overhead_upper_s`` is the
+simpler (sweep wall - cluster start - sum of the process walls / workers) / (runs / workers),
+which also counts the load imbalance of unequal runs. ``ideal_speedup`` is the speed-up with no
+overhead at all (sequential total / the chain): what the two processes running side by side,
+slower than alone on a shared machine, allow.
 """
 
 from __future__ import annotations
@@ -44,11 +50,24 @@ def bench_sweep(out: Path, runs: int = 4, workers: int = 2, base: Path = QUICK) 
     manifest = json.loads((out / "sweep" / "manifest.json").read_text())
     start = manifest["invocations"][-1]["executor_start_s"]
     process = [r["wall_s"] for r in manifest["runs"]]
-    overhead = (wall - start - sum(process) / workers) / (runs / workers)
+    chain, on_chain = list_schedule(process, workers)
     return {"runs": runs, "workers": workers, "base": str(base), "sweep_rc": rc,
             "sequential_s": sequential, "sequential_total_s": sum(sequential), "sweep_wall_s": wall,
             "speedup": sum(sequential) / wall, "cluster_start_s": start,
-            "run_process_s": process, "overhead_per_run_s": overhead}
+            "run_process_s": process, "process_chain_s": chain,
+            "ideal_speedup": sum(sequential) / chain,
+            "overhead_per_run_s": (wall - start - chain) / on_chain,
+            "overhead_upper_s": (wall - start - sum(process) / workers) / (runs / workers)}
+
+
+def list_schedule(durations: list[float], workers: int) -> tuple[float, int]:
+    """The durations handed out in order, each to the worker that frees first: (the longest
+    worker's total, the number of tasks it ran)."""
+    load = [(0.0, 0)] * workers
+    for d in durations:
+        k = min(range(workers), key=lambda w: load[w][0])
+        load[k] = (load[k][0] + d, load[k][1] + 1)
+    return max(load)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{res['runs']} runs: one after another {res['sequential_total_s']:.1f} s, sweep on "
           f"{res['workers']} workers {res['sweep_wall_s']:.1f} s: speed-up {res['speedup']:.2f}x; "
           f"cluster start {res['cluster_start_s']:.1f} s, scheduler overhead per run "
-          f"{res['overhead_per_run_s']:.2f} s")
+          f"{res['overhead_per_run_s']:.2f} s (with the load imbalance {res['overhead_upper_s']:.2f} s); "
+          f"the processes alone, side by side: {res['ideal_speedup']:.2f}x")
     return 0 if res["sweep_rc"] == 0 else 1
 
 
