@@ -143,6 +143,8 @@ def _parser() -> argparse.ArgumentParser:
     what.add_argument("--effects", action="store_true",
                       help="each one-key change (a case against the default, the friction) in "
                       "units of the seed scatter, per load step (tools/effects.py)")
+    en.add_argument("--steps", action="store_true",
+                    help="with --effects: also a table of d at every load step for each change")
     en.add_argument("--markdown", action="store_true", help="the tables as Markdown")
     en.add_argument("--out", default=None, help="REPORT.html with Figs. 2, 4, 5, 12 and error bars")
     return p
@@ -286,6 +288,9 @@ def main(argv: list[str] | None = None) -> int:
             return sweep_command(args)
         if args.command == "ensemble":
             from taichi_dem.tools.ensemble import ensemble_command
+
+            if args.steps and not args.effects:
+                raise ValueError("--steps goes with --effects (the d of every load step)")
             return ensemble_command(args)
     except (ValueError, FileNotFoundError, FileExistsError, PermissionError) as exc:
         print(f"taichi-dem {args.command}: error: {exc}", file=sys.stderr)

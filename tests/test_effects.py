@@ -77,8 +77,14 @@ def test_effects_cli_from_a_sweep_directory(tmp_path, capsys):
     want = eff.effects_text(ens.group_runs(ens.load_runs(tmp_path)), ens.load_runs(tmp_path)[0].base,
                             markdown=True)
     assert out == want
+    assert ": d per load step" not in out  # the summary only
+    assert cli.main(["ensemble", str(tmp_path), "--effects", "--steps"]) == 0
+    steps = capsys.readouterr().out
+    assert 'min_separation_rule: "shift" → "cap" (friction=0.5): d per load step' in steps
     with pytest.raises(SystemExit):
         cli.main(["ensemble", str(tmp_path), "--effects", "--trends"])
+    assert cli.main(["ensemble", str(tmp_path), "--steps"]) == 2
+    assert "--steps goes with --effects" in capsys.readouterr().err
 
 
 def test_no_one_key_change_is_said():

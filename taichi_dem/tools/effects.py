@@ -15,7 +15,7 @@ where a group has fewer than two finite values or no scatter.
 
 Output: a summary table (one row per change, one column per quantity: the d of largest
 magnitude over the load steps, the load step it is at, and in how many load steps the change is
-flagged), then one table per change with d at every load step.
+flagged); with ``--steps``, then one table per change with d at every load step.
 """
 
 from __future__ import annotations
@@ -105,8 +105,9 @@ def _largest(c: Change, q: str) -> str:
     return f"{_d(e.d)} @{i + 1} ({flagged}/{len(c.steps)})"
 
 
-def effects_text(groups: list[Group], base: dict, markdown: bool = False) -> str:
-    """The summary table and the per-change tables (module docstring)."""
+def effects_text(groups: list[Group], base: dict, markdown: bool = False,
+                 steps: bool = False) -> str:
+    """The summary table and, with ``steps``, the per-change tables (module docstring)."""
     found = changes(groups, base)
     if not found:
         return ("no two groups differ in exactly one key: an effects table needs a sweep that "
@@ -121,7 +122,7 @@ def effects_text(groups: list[Group], base: dict, markdown: bool = False) -> str
              f"largest |d| (@step), and (k/n) the load steps where the Welch 95 % interval of Δ "
              f"excludes 0 ({'/'.join(map(str, n_seeds))} seeds per group)\n\n"
              + _render(head, rows, markdown)]
-    for c in found:
+    for c in found if steps else ():
         rows = [[str(s.index + 1), f"{s.P_star:.4g}"]
                 + [_d(e[q].d) + (" *" if e[q].flagged else "") for q in EFFECT_QUANTITIES]
                 for s, e in c.steps]

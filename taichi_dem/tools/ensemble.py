@@ -406,7 +406,8 @@ def ensemble_text(args, groups: list[Group] | None = None) -> str:
     if getattr(args, "effects", False):
         from taichi_dem.tools.effects import effects_text
 
-        return effects_text(groups, groups[0].runs[0].base, markdown=args.markdown)
+        return effects_text(groups, groups[0].runs[0].base, markdown=args.markdown,
+                            steps=getattr(args, "steps", False))
     return tables(groups, markdown=args.markdown, by=args.by)
 
 
