@@ -53,7 +53,8 @@ def test_changes_use_the_base_reading_as_reference():
     fr, cap = changes
     assert all(e["z"].d < -5 and e["z"].flagged for _, e in fr.steps)  # 0.3 against ~0.02
     assert all(e["e"].d > 3 and e["e"].flagged for _, e in cap.steps)  # 0.05 against ~0.01
-    assert cap.label == 'min_separation_rule: "shift" → "cap" (friction=0.5)'
+    assert cap.label(BASE) == 'min_separation_rule: "shift" → "cap"'  # friction at its base
+    assert fr.label({}) == 'friction: 0.5 → 10.0 (min_separation_rule="shift")'
     assert [s.index for s, _ in cap.steps] == [0, 1]
     assert math.isnan(cap.steps[0][1]["tail_alpha"].d)  # not in the table: nan, not an error
 
@@ -72,7 +73,7 @@ def test_effects_cli_from_a_sweep_directory(tmp_path, capsys):
     assert cli.main(["ensemble", str(tmp_path), "--effects", "--markdown"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("### Effects in units of the seed scatter")
-    assert '| min_separation_rule: "shift" → "cap" (friction=0.5) | 3/3 |' in out
+    assert '| min_separation_rule: "shift" → "cap" | 3/3 |' in out
     assert "(2/2)" in out  # the flagged load steps
     want = eff.effects_text(ens.group_runs(ens.load_runs(tmp_path)), ens.load_runs(tmp_path)[0].base,
                             markdown=True)
@@ -80,7 +81,7 @@ def test_effects_cli_from_a_sweep_directory(tmp_path, capsys):
     assert ": d per load step" not in out  # the summary only
     assert cli.main(["ensemble", str(tmp_path), "--effects", "--steps"]) == 0
     steps = capsys.readouterr().out
-    assert 'min_separation_rule: "shift" → "cap" (friction=0.5): d per load step' in steps
+    assert 'min_separation_rule: "shift" → "cap": d per load step' in steps
     with pytest.raises(SystemExit):
         cli.main(["ensemble", str(tmp_path), "--effects", "--trends"])
     assert cli.main(["ensemble", str(tmp_path), "--steps"]) == 2

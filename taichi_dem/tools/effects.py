@@ -61,9 +61,10 @@ class Change:
     b: Group
     steps: list[tuple[StepStats, dict[str, Effect]]]
 
-    @property
-    def label(self) -> str:
-        rest = {k: v for k, v in self.a.keys.items() if k != self.key}
+    def label(self, base: dict) -> str:
+        """'key: A → B', then the other keys that are not at their ``base`` value."""
+        rest = {k: v for k, v in self.a.keys.items()
+                if k != self.key and (k not in base or json.dumps(v) != json.dumps(base[k]))}
         at = ", ".join(f"{k.split('.')[-1]}={json.dumps(v)}" for k, v in rest.items())
         name = self.key.split(".")[-1]
         return (f"{name}: {json.dumps(self.a.keys[self.key])} → {json.dumps(self.b.keys[self.key])}"
@@ -89,7 +90,7 @@ def changes(groups: list[Group], base: dict) -> list[Change]:
             steps.append((sa, {q: effect(sa.stats[q], sb.stats[q]) for q in EFFECT_QUANTITIES}))
         out.append(Change(key, a, b, steps))
     # the base reading's changes first, grouped by the key changed
-    return sorted(out, key=lambda c: (c.key, json.dumps(c.b.keys[c.key]), c.label))
+    return sorted(out, key=lambda c: (c.key, json.dumps(c.b.keys[c.key]), c.label(base)))
 
 
 def _d(v: float) -> str:
@@ -116,16 +117,17 @@ def effects_text(groups: list[Group], base: dict, markdown: bool = False,
     labels = [BY_NAME[q].label for q in EFFECT_QUANTITIES]
     n_seeds = sorted({len(g.runs) for c in found for g in (c.a, c.b)})
     head = ["change", "seeds"] + labels
-    rows = [[c.label, f"{len(c.a.runs)}/{len(c.b.runs)}"] + [_largest(c, q) for q in EFFECT_QUANTITIES]
+    rows = [[c.label(base), f"{len(c.a.runs)}/{len(c.b.runs)}"] + [_largest(c, q) for q in EFFECT_QUANTITIES]
             for c in found]
     parts = [f"{title}Effects in units of the seed scatter: d = Δmean / s at the load step of "
              f"largest |d| (@step), and (k/n) the load steps where the Welch 95 % interval of Δ "
-             f"excludes 0 ({'/'.join(map(str, n_seeds))} seeds per group)\n\n"
+             f"excludes 0 ({'/'.join(map(str, n_seeds))} seed{'s' if n_seeds != [1] else ''} per "
+             "group; the other keys at the base config's values unless the row names them)\n\n"
              + _render(head, rows, markdown)]
     for c in found if steps else ():
         rows = [[str(s.index + 1), f"{s.P_star:.4g}"]
                 + [_d(e[q].d) + (" *" if e[q].flagged else "") for q in EFFECT_QUANTITIES]
                 for s, e in c.steps]
-        parts.append(f"{title}{c.label}: d per load step (* flagged)\n\n"
+        parts.append(f"{title}{c.label(base)}: d per load step (* flagged)\n\n"
                      + _render(["step", "P*"] + labels, rows, markdown))
     return "\n".join(parts)
