@@ -13,9 +13,9 @@ is a change as large as the sample-to-sample scatter), flagged (``*``) where the
 interval of the difference excludes zero (:func:`~taichi_dem.tools.ensemble.welch`). d is nan
 where a group has fewer than two finite values or no scatter.
 
-Output: a summary table (one row per change, one column per quantity: the d of largest
-magnitude over the load steps, the load step it is at, and in how many load steps the change is
-flagged); with ``--steps``, then one table per change with d at every load step.
+Output: a summary table (one row per change, one column per quantity: the mean of d over the
+load steps, its lowest and highest value, and in how many load steps the change is flagged: the
+flags are the test; with few seeds a single d is noisy, its mean over seven load steps less so); with ``--steps``, then one table per change with d at every load step.
 """
 
 from __future__ import annotations
@@ -97,13 +97,14 @@ def _d(v: float) -> str:
     return f"{v:+.2f}" if math.isfinite(v) else "–"
 
 
-def _largest(c: Change, q: str) -> str:
-    got = [(abs(e[q].d), i, e[q]) for i, (_, e) in enumerate(c.steps) if math.isfinite(e[q].d)]
+def summary(c: Change, q: str) -> str:
+    """'d̄ [lowest, highest] (k/n)': the mean of d over the load steps, its range, and the number
+    of load steps flagged out of those compared."""
+    d = [e[q].d for _, e in c.steps if math.isfinite(e[q].d)]
     flagged = sum(e[q].flagged for _, e in c.steps)
-    if not got:
+    if not d:
         return "–"
-    _, i, e = max(got)
-    return f"{_d(e.d)} @{i + 1} ({flagged}/{len(c.steps)})"
+    return f"{_d(sum(d) / len(d))} [{_d(min(d))}, {_d(max(d))}] ({flagged}/{len(c.steps)})"
 
 
 def effects_text(groups: list[Group], base: dict, markdown: bool = False,
@@ -117,11 +118,11 @@ def effects_text(groups: list[Group], base: dict, markdown: bool = False,
     labels = [BY_NAME[q].label for q in EFFECT_QUANTITIES]
     n_seeds = sorted({len(g.runs) for c in found for g in (c.a, c.b)})
     head = ["change", "seeds"] + labels
-    rows = [[c.label(base), f"{len(c.a.runs)}/{len(c.b.runs)}"] + [_largest(c, q) for q in EFFECT_QUANTITIES]
+    rows = [[c.label(base), f"{len(c.a.runs)}/{len(c.b.runs)}"] + [summary(c, q) for q in EFFECT_QUANTITIES]
             for c in found]
-    parts = [f"{title}Effects in units of the seed scatter: d = Δmean / s at the load step of "
-             f"largest |d| (@step), and (k/n) the load steps where the Welch 95 % interval of Δ "
-             f"excludes 0 ({'/'.join(map(str, n_seeds))} seed{'s' if n_seeds != [1] else ''} per "
+    parts = [f"{title}Effects in units of the seed scatter: d = Δmean / s, its mean over the "
+             f"load steps [lowest, highest], and (k/n) the load steps where the Welch 95 % "
+             f"interval of Δ excludes 0 ({'/'.join(map(str, n_seeds))} seed{'s' if n_seeds != [1] else ''} per "
              "group; the other keys at the base config's values unless the row names them)\n\n"
              + _render(head, rows, markdown)]
     for c in found if steps else ():
