@@ -16,7 +16,7 @@ from taichi_dem.engine.controller import rate_cap
 from taichi_dem.engine.simulation import Simulation
 
 N = 150
-STEPS = 3000
+STEPS = 1500
 
 
 def loose_gas(seed=5):

@@ -185,6 +185,7 @@ def test_second_invocation_restarts_nothing(swept):
     assert res.returncode == 0, res.stderr[-3000:]
     last = json.loads((out / "manifest.json").read_text())["invocations"][-1]
     assert last["submitted"] == 0 and last["skipped_done"] == 4 and "executor" not in last
+    assert "4 runs, 0 to run, 4 already done\n" in (out / "sweep.log").read_text()
     assert {n: _fingerprint(out / "runs" / n) for n in RUNS} == before
     assert {n: (out / "runs" / n / "sweep.log").read_text() for n in RUNS} == logs
 

@@ -300,7 +300,7 @@ def run_sweep(sweep: Sweep, out: Path, scheduler=None, workers=None, threads: in
                                    config=str(config_path.resolve()),
                                    render=run.config.output.render)
     invocation = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "submitted": len(specs),
-                  "skipped_done": len(sweep.runs) - len(specs)}
+                  "skipped_done": len(tables)}
     manifest.data["invocations"].append(invocation)
     progress = Progress(out / "sweep.log", quiet)
 
@@ -310,7 +310,9 @@ def run_sweep(sweep: Sweep, out: Path, scheduler=None, workers=None, threads: in
 
     publish()
     progress.event(f"sweep {sweep.path}: {len(sweep.runs)} runs, {len(specs)} to run, "
-                   f"{len(sweep.runs) - len(specs)} already done")
+                   f"{len(tables)} already done"
+                   + (f", {len(sweep.runs) - len(specs) - len(tables)} left out by --only"
+                      if only is not None else ""))
     try:
         if specs:
             _execute(sweep, out, specs, manifest, tables, progress, publish, invocation,
