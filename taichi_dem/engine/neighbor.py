@@ -211,7 +211,7 @@ class NeighborList:
         if code == BAD_BOX:
             return code
         if code == OVERFLOW:
-            self.build(position, box, rate, box.to_numpy().astype(np.float64))
+            self.finish_overflowed(position, box, rate)
         else:
             self.rebuilds += 1
         return REBUILT
