@@ -43,7 +43,11 @@ class EquilibriumCriteria:
     """When a load step counts as equilibrated (config ``[loading]``): every
     ``controller.interval`` steps, |p - p_ext| <= pressure_tol p_ext, the kinetic energy per disc
     <= kinetic_tol Model.energy_scale and max |box strain rate| <= rate_tol rate_max must all
-    hold, for ``window`` consecutive steps."""
+    hold, for ``window`` consecutive steps.
+
+    The kinetic energy tested is the criterion energy of :func:`criterion_kinetic_energy_np`:
+    translational plus rotational, leaving out the spin of *free spinners* under the net
+    friction bound (see there)."""
 
     pressure_tol: float  # -, relative pressure error
     kinetic_tol: float  # -, kinetic energy per disc in units of Model.energy_scale
@@ -55,3 +59,32 @@ class EquilibriumCriteria:
         """The criteria of a config's ``[loading]`` section."""
         return cls(pressure_tol=loading.pressure_tol, kinetic_tol=loading.kinetic_tol,
                    rate_tol=loading.rate_tol, window=loading.window)
+
+
+# Free spinners (docs/physics.md §2, "net" friction bound). Under physics.friction_bound = "net"
+# the slider's bound is mu max(f_contact + f_DLVO, 0): a touching pair in net tension carries no
+# tangential force at all. A disc none of whose touching pairs is in net compression therefore
+# takes no torque: its spin is exactly conserved (measured: 35,884.7269013898 rad/s unchanged
+# over 50,000 steps of an N = 900 packing) and moves nothing else, since spin enters the forces
+# only through the tangential force. Its rotational energy can never decay, so the equilibrium
+# test leaves it out; every other kinetic energy counts. Under the "contact" bound every
+# touching pair has friction, and nothing is left out.
+def free_spinners_np(n: int, contacts, friction_bound: str) -> np.ndarray:
+    """(n,) bool: discs whose spin the equilibrium test leaves out (see above). ``contacts``: the
+    touching pairs with their net normal forces (:class:`~taichi_dem.state.Contacts`, N,
+    positive compressive)."""
+    free = np.zeros(n, bool)
+    if friction_bound == "net":
+        free[:] = True
+        bearing = contacts.pairs[np.asarray(contacts.normal_force) > 0.0]
+        free[bearing.ravel()] = False
+    return free
+
+
+def criterion_kinetic_energy_np(mass: float, inertia: float, velocity, omega, free) -> float:
+    """Numpy twin of the energy the equilibrium test compares (J): sum of m v^2 / 2 + I w^2 / 2
+    over the discs, without I w^2 / 2 of the ``free`` discs (:func:`free_spinners_np`).
+    velocity (n, 2) m/s, omega (n,) rad/s, mass kg, inertia kg m^2."""
+    v = np.asarray(velocity, float)
+    w = np.where(free, 0.0, np.asarray(omega, float))
+    return float(0.5 * mass * np.sum(v * v) + 0.5 * inertia * np.sum(w * w))

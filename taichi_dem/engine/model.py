@@ -61,6 +61,13 @@ class Model:
         return self.adhesion_energy if self.adhesion_energy > 0 else 0.5 * self.kn * (0.01 * self.radius) ** 2
 
     @property
+    def free_spin(self) -> bool:
+        """Whether a touching disc can spin without torque (the net friction bound with
+        rotation and tangential forces on; engine/controller.py, free spinners): the equilibrium
+        test then leaves such spins out (compiled in only here)."""
+        return self.friction_bound == "net" and self.rotation and self.tangential
+
+    @property
     def dlvo_table_start(self) -> float:
         """First sampled gap of the DLVO table (m): 0, or a_c under the "cap" rule."""
         from taichi_dem.engine.forces import dlvo_table_start  # numpy twins, no Taichi needed

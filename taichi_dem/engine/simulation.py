@@ -25,7 +25,7 @@ Order of one step (velocity Verlet, dt from the Model):
    w += dt/2 T/I; NaN / speed guards; predicts the next step's displacement since the list
    build and raises the rebuild flag if it exceeds the list's skin threshold.
 4. ``end_of_step`` (serial): step and time counters; every ``controller.interval`` steps the
-   stress tensor, kinetic energy, the overlap guard, the stress servo (``controller.py``) and
+   stress tensor, kinetic energy (the test's leaves out free spins, ``controller.py``), the overlap guard, the stress servo (``controller.py``) and
    the equilibrium counter; the list's skin threshold for the new box and rate.
 
 Three step kernels (``backend.kernel``; ``auto`` picks by thread count and N, ``engine/cost.py``):
@@ -162,7 +162,10 @@ class Simulation:
         self.box = ti.Vector.field(2, fp, ())  # (Lx, Ly), m
         self.rate = ti.Vector.field(2, fp, ())  # box strain rate dL/L/dt, 1/s
         self._stress = ti.Vector.field(3, ti.f64, ())  # (sxx, syy, sxy), N/m, compressive positive
-        self._kinetic = ti.field(ti.f64, ())  # J
+        self._kinetic = ti.field(ti.f64, ())  # J, translational + rotational
+        self._kinetic_test = ti.field(ti.f64, ())  # J, what the equilibrium test compares
+        if md.free_spin:  # 1 where a touching pair of the disc is in net compression
+            self._bearing = ti.field(ti.i32, n)
         self._p_ext = ti.field(ti.f64, ())  # N/m
         self._rate_max = ti.field(ti.f64, ())  # 1/s
         self._servo_on = ti.field(ti.i32, ())
@@ -341,6 +344,12 @@ class Simulation:
         """Translational + rotational kinetic energy (J)."""
         self._measure()
         return float(self._kinetic[None])
+
+    def criterion_kinetic_energy(self) -> float:
+        """The kinetic energy the equilibrium test compares (J): :meth:`kinetic_energy` without
+        the spin of free spinners under the net friction bound (engine/controller.py)."""
+        self._measure()
+        return float(self._kinetic_test[None])
 
     def void_ratio(self) -> float:
         """e = (A_box - N pi R^2) / (N pi R^2)."""
@@ -695,6 +704,10 @@ class Simulation:
         sxy = 0.0
         r_min = 2.0 * self.model.radius - self.model.max_overlap
         r_min2 = r_min * r_min if r_min > 0 else -1.0
+        if ti.static(self.model.free_spin):
+            ti.loop_config(serialize=True)
+            for i in range(self.n):
+                self._bearing[i] = 0
         ti.loop_config(serialize=True)
         for k in range(self.nl.npairs[None]):
             d = min_image_inside(self.position[pb.pair_j[k]] - self.position[pb.pair_i[k]], L)
@@ -705,10 +718,15 @@ class Simulation:
                     self._err_index[None] = k
                     self._stop[None] |= STOP_ERROR
             f = pb.force[k]
+            if ti.static(self.model.free_spin):  # touching, net normal force -f.n > 0
+                if d.dot(d) < 4.0 * self.model.radius ** 2 and f.dot(d) < 0.0:
+                    self._bearing[pb.pair_i[k]] = 1
+                    self._bearing[pb.pair_j[k]] = 1
             sxx -= f[0] * d[0]
             syy -= f[1] * d[1]
             sxy -= 0.5 * (f[0] * d[1] + f[1] * d[0])
         ke = 0.0
+        ke_free = 0.0  # spin energy of free spinners (engine/controller.py)
         ti.loop_config(serialize=True)
         for i in range(self.n):
             v = self.velocity[i]
@@ -717,10 +735,16 @@ class Simulation:
             sxy += self.model.mass * v[0] * v[1]
             ke += 0.5 * self.model.mass * v.dot(v)
             if ti.static(self.model.rotation):
-                ke += 0.5 * self.model.inertia * self.omega[i] ** 2
+                spin = 0.5 * self.model.inertia * self.omega[i] ** 2
+                if ti.static(self.model.free_spin):
+                    if self._bearing[i] == 0:
+                        ke_free += spin
+                        spin = 0.0
+                ke += spin
         area = L[0] * L[1]
         self._stress[None] = ti.Vector([sxx / area, syy / area, sxy / area])
-        self._kinetic[None] = ke
+        self._kinetic_test[None] = ke
+        self._kinetic[None] = ke + ke_free
 
     @ti.kernel
     def _measure_kernel(self, pb: ti.template()):
@@ -746,7 +770,7 @@ class Simulation:
                 p = 0.5 * (s[0] + s[1])
                 r = self.rate[None]
                 ok = (ti.abs(p - pe) <= self.criteria.pressure_tol * pe
-                      and self._kinetic[None] <= self.kinetic_max
+                      and self._kinetic_test[None] <= self.kinetic_max
                       and ti.max(ti.abs(r[0]), ti.abs(r[1])) <= self.criteria.rate_tol * rm)
                 if ok:
                     self._calm[None] += self.interval

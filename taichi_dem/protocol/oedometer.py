@@ -208,7 +208,7 @@ class Oedometer:
     def _status(self, k: int, p_ext: float, rate_steps: float) -> str:
         sim = self.sim
         p = float(np.trace(sim.stress_tensor())) / 2
-        ke = sim.kinetic_energy() / (sim.n * self.model.energy_scale)
+        ke = sim.criterion_kinetic_energy() / (sim.n * self.model.energy_scale)
         done = [r["steps"] for r in self.rows]
         left = len(self.program) - k
         eta = (np.mean(done) * left - self.ctl.steps_in_load) / rate_steps if done and rate_steps > 0 else float("nan")
