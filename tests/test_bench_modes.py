@@ -69,3 +69,29 @@ def test_sweep_benchmark_lays_out_the_runs_as_the_sweep_hands_them_out():
     assert list_schedule([5.0, 1.0, 1.0, 1.0], 2) == (5.0, 1)
     assert list_schedule([1.0, 1.0, 1.0], 1) == (3.0, 3)
     assert list_schedule([2.0, 3.0], 4) == (3.0, 1)
+
+
+def test_side_by_side_runs_k_processes_at_a_time_and_raises_on_failure(tmp_path):
+    """The bare phase of bench_sweep: at most ``workers`` processes at once, the next started when
+    one ends, each one's wall returned; a failing command raises."""
+    import subprocess
+    import sys
+
+    from taichi_dem.tools.bench_sweep import side_by_side
+
+    log = tmp_path / "log"
+    # each process appends its start and end (with the count of running ones seen at start)
+    code = ("import os, sys, time; p = sys.argv[1]; n = len(os.listdir(p)); "
+            "open(os.path.join(p, sys.argv[2]), 'w').close(); time.sleep(float(sys.argv[3])); "
+            "os.remove(os.path.join(p, sys.argv[2])); print(n, file=open(sys.argv[4], 'a'))")
+    live = tmp_path / "live"
+    live.mkdir()
+    cmds = [[sys.executable, "-c", code, str(live), f"r{k}", str(d), str(log)]
+            for k, d in enumerate([0.6, 0.2, 0.2, 0.2])]
+    wall, walls = side_by_side(cmds, 2)
+    seen = [int(x) for x in log.read_text().split()]
+    assert len(seen) == 4 and max(seen) <= 1  # never more than one other running at a start
+    assert walls[0] >= 0.6 and all(w >= 0.2 for w in walls[1:])
+    assert max(walls) <= wall < sum(walls)  # they overlapped, none cut short
+    with pytest.raises(subprocess.CalledProcessError):
+        side_by_side([[sys.executable, "-c", "raise SystemExit(3)"]], 2)

@@ -12,6 +12,10 @@ simpler (sweep wall - cluster start - sum of the process walls / workers) / (run
 which also counts the load imbalance of unequal runs. ``ideal_speedup`` is the speed-up with no
 overhead at all (sequential total / the chain): what the two processes running side by side,
 slower than alone on a shared machine, allow.
+
+Between the two, the same runs as bare ``taichi-dem run`` processes, ``workers`` at a time (the
+next starts when one ends; no Dask): ``bare_speedup`` (sequential total / that wall) is what the
+machine gives side by side without any scheduler, and ``sweep_vs_bare`` the sweep's share of it.
 """
 
 from __future__ import annotations
@@ -35,15 +39,19 @@ def bench_sweep(out: Path, runs: int = 4, workers: int = 2, base: Path = QUICK) 
     sweep_file = out / "bench.toml"
     sweep_file.write_text(f'base = "{base}"\n[grid]\n"system.seed" = {list(range(1, runs + 1))}\n')
     sweep = load_sweep(sweep_file)
-    sequential = []
-    for run in sweep.runs:
-        cfg = out / "sequential" / f"{run.name}.toml"
+    def command(run, phase):
+        cfg = out / phase / f"{run.name}.toml"
         cfg.parent.mkdir(parents=True, exist_ok=True)
         cfg.write_text(run.config.to_toml())
+        return [sys.executable, "-m", "taichi_dem.cli", "run", str(cfg), "--out",
+                str(out / phase / run.name), "--quiet", "--overwrite"]
+
+    sequential = []
+    for run in sweep.runs:
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "taichi_dem.cli", "run", str(cfg), "--out",
-                        str(out / "sequential" / run.name), "--quiet", "--overwrite"], check=True)
+        subprocess.run(command(run, "sequential"), check=True)
         sequential.append(time.perf_counter() - t0)
+    bare_wall, bare = side_by_side([command(run, "bare") for run in sweep.runs], workers)
     t0 = time.perf_counter()
     rc = run_sweep(sweep, out / "sweep", workers=workers, quiet=True)
     wall = time.perf_counter() - t0
@@ -56,8 +64,31 @@ def bench_sweep(out: Path, runs: int = 4, workers: int = 2, base: Path = QUICK) 
             "speedup": sum(sequential) / wall, "cluster_start_s": start,
             "run_process_s": process, "process_chain_s": chain,
             "ideal_speedup": sum(sequential) / chain,
+            "bare_s": bare, "bare_wall_s": bare_wall, "bare_speedup": sum(sequential) / bare_wall,
+            "sweep_vs_bare": bare_wall / wall,
             "overhead_per_run_s": (wall - start - chain) / on_chain,
             "overhead_upper_s": (wall - start - sum(process) / workers) / (runs / workers)}
+
+
+def side_by_side(commands: list[list[str]], workers: int) -> tuple[float, list[float]]:
+    """Run the commands as processes, ``workers`` at a time, each next one started when one
+    ends: (wall time of all, wall time of each), s. A failed command raises."""
+    t0 = time.perf_counter()
+    todo = list(enumerate(commands))
+    running: dict[int, tuple[subprocess.Popen, float]] = {}
+    walls = [0.0] * len(commands)
+    while todo or running:
+        while todo and len(running) < workers:
+            k, cmd = todo.pop(0)
+            running[k] = (subprocess.Popen(cmd), time.perf_counter())
+        time.sleep(0.05)
+        for k, (proc, start) in list(running.items()):
+            if proc.poll() is not None:
+                if proc.returncode != 0:
+                    raise subprocess.CalledProcessError(proc.returncode, proc.args)
+                walls[k] = time.perf_counter() - start
+                del running[k]
+    return time.perf_counter() - t0, walls
 
 
 def list_schedule(durations: list[float], workers: int) -> tuple[float, int]:
@@ -84,7 +115,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{res['workers']} workers {res['sweep_wall_s']:.1f} s: speed-up {res['speedup']:.2f}x; "
           f"cluster start {res['cluster_start_s']:.1f} s, scheduler overhead per run "
           f"{res['overhead_per_run_s']:.2f} s (with the load imbalance {res['overhead_upper_s']:.2f} s); "
-          f"the processes alone, side by side: {res['ideal_speedup']:.2f}x")
+          f"the sweep's processes with no overhead: {res['ideal_speedup']:.2f}x; bare processes "
+          f"{res['workers']} at a time, no scheduler: {res['bare_wall_s']:.1f} s, "
+          f"{res['bare_speedup']:.2f}x (the sweep reaches {100 * res['sweep_vs_bare']:.0f} % of it)")
     return 0 if res["sweep_rc"] == 0 else 1
 
 
