@@ -104,6 +104,8 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--n", type=_count(2), default=900)
     st.add_argument("--quick", action="store_true", help="fewer settings (for tests)")
     st.add_argument("--workers", type=_count(1), default=2, help="local worker processes")
+    st.add_argument("--knobs", nargs="+", metavar="KNOB", default=None,
+                    help="study only these knobs (default: all; taichi_dem/tools/study.py KNOBS)")
 
     sw = sub.add_parser("sweep", help="many runs over a grid of config keys, on Dask (local or a "
                         "cluster)", epilog="exit codes: 0 every run done, 1 some run failed (see "

@@ -22,10 +22,11 @@ def _rows(args) -> list[dict]:
 
 
 def test_engine_rows_for_every_kernel_and_thread_count():
-    rows = _rows(["--n", "150", "--steps", "20", "--relax", "200", "--threads", "1", "2",
+    # 2 threads: the persistent kernel's team really has two threads (1 thread is the same loop)
+    rows = _rows(["--n", "150", "--steps", "20", "--relax", "200", "--threads", "2",
                   "--kernel", "all"])
     assert [(r["threads"], r["kernel_asked"]) for r in rows] == [
-        (t, k) for t in (1, 2) for k in ("serial", "parallel", "persistent")]
+        (2, k) for k in ("serial", "parallel", "persistent")]
     for r in rows:
         assert r["what"] == "engine" and r["n"] == 150 and r["steps"] == 20
         assert r["kernel"] in ("serial", "parallel", "persistent")  # persistent may fall back

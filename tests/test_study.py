@@ -28,10 +28,28 @@ def test_settings_vary_one_knob_at_a_time():
     assert sum(s["role"] == "reference" for s in specs) == 2
 
 
-def test_study_quick(tmp_path):
+KNOBS_RUN = ("dt_safety", "precision")
+
+
+def test_quick_settings_cover_every_knob_and_bad_knobs_are_refused(tmp_path):
+    specs = study.settings(100, True)
+    assert {s["knob"] for s in specs} == set(study.KNOBS) | {"reference", "default", "seed"}
+    some = study.settings(100, True, ["gain"])
+    assert {s["knob"] for s in some} == {"gain", "reference", "default", "seed"}
     out = tmp_path / "study"
     proc = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "study", "--quick", "--out",
-                           str(out)], capture_output=True, text=True, timeout=900)
+                           str(out), "--knobs", "gain", "dt"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "unknown knob(s) dt" in proc.stderr and "dt_safety" in proc.stderr
+    assert not out.exists()
+
+
+def test_study_quick(tmp_path):
+    out = tmp_path / "study"
+    # two knobs (one that changes the step, one the precision) keep it short: every knob's row
+    # is checked cheaply in test_quick_settings_cover_every_knob
+    proc = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "study", "--quick", "--out",
+                           str(out), "--knobs", *KNOBS_RUN], capture_output=True, text=True,
+                          timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
     assert "study wall time" in proc.stdout and "defaults justified" in proc.stdout
     with open(out / "study.csv") as f:
@@ -42,7 +60,7 @@ def test_study_quick(tmp_path):
             "micro_restitution_err", "micro_delta0_err", "micro_energy_drift_per_s"}
     assert need <= cols
     knobs = {r["knob"] for r in rows}
-    assert set(study.KNOBS) <= knobs and {"reference", "default", "seed"} <= knobs
+    assert knobs == set(KNOBS_RUN) | {"reference", "default", "seed"}
     assert all(r["ok"] == "1" for r in rows)
     assert all(float(r["total_steps"]) > 0 and float(r["particle_steps_per_s"]) > 0 for r in rows)
     data = json.loads((out / "study.json").read_text())

@@ -60,8 +60,11 @@ def scaled_steps(n: int, steps: int, relax: int) -> tuple[int, int]:
 
 
 def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch: str = "cpu",
-                 kernels=("auto",), scene: str = "dense") -> list[dict]:
-    """One measurement dict per (thread count, kernel) on ``state`` (see module docstring)."""
+                 kernels=("auto",), scene: str = "dense", reuse=None) -> list[dict]:
+    """One measurement dict per (thread count, kernel) on ``state`` (see module docstring).
+    ``reuse``: (Simulation, thread count) of one built for this N on the current backend (the
+    relaxed scene's): the first row it fits (same threads, same serial or parallel kernel)
+    runs on it instead of compiling a new one; its ``compile_s`` is then the first step alone."""
     from taichi_dem.engine import backend
     from taichi_dem.engine.simulation import Simulation
 
@@ -73,7 +76,11 @@ def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch
             backend.init(arch, th, cfg.numerics.precision)
             load0 = os.getloadavg()[0]
             t0 = time.perf_counter()
-            sim = Simulation(cfg, state.position, state.box, warn=lambda *a: None)
+            if reuse is not None and reuse[1] == th and reuse[0].kernel != "persistent" and \
+                    reuse[0].kernel == cost.step_kernel(cfg.backend, n):
+                sim, reuse = reuse[0], None
+            else:
+                sim = Simulation(cfg, state.position, state.box, warn=lambda *a: None)
             sim.set_state(state)
             start_servo(sim, cfg, scene)
             sim.run(1)
@@ -108,8 +115,9 @@ def calibrate(threads, kernels, arch: str = "cpu", steps: int = 2000, relax: int
     for scene in ("dense", "loose"):
         for n in sizes or CALIBRATION_N:
             s, r = scaled_steps(n, steps, relax)
-            state = relaxed_scene(n, r, arch, scene=scene).state()
-            new = bench_engine(state, threads, s, arch=arch, kernels=kernels, scene=scene)
+            relaxed = relaxed_scene(n, r, arch, threads=threads[0], scene=scene)
+            new = bench_engine(relaxed.state(), threads, s, arch=arch, kernels=kernels,
+                               scene=scene, reuse=(relaxed, threads[0]))
             emit(new)
             rows += new
     return rows, cost.fit(rows, f"{machine()}, {time.strftime('%Y-%m-%d')}")
@@ -216,8 +224,10 @@ def bench_command(args) -> int:
     elif what in ("engine", "all", "lammps"):
         for n in sizes:
             steps, relax = scaled_steps(n, args.steps, args.relax) if args.scaling else (args.steps, args.relax)
-            state = relaxed_scene(n, relax, args.arch).state()
-            emit(bench_engine(state, threads, steps, arch=args.arch, kernels=kernels))
+            relaxed = relaxed_scene(n, relax, args.arch, threads=threads[0])
+            state = relaxed.state()
+            emit(bench_engine(state, threads, steps, arch=args.arch, kernels=kernels,
+                              reuse=(relaxed, threads[0])))
             if what == "lammps":
                 emit(bench_lammps(state, ranks=threads, steps=steps))
     if what == "estimate":

@@ -33,6 +33,7 @@ import io
 import json
 import math
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -112,8 +113,13 @@ def base_config(n: int, mu: float, quick: bool, seed: int = 1):
     return cfg
 
 
-def settings(n: int, quick: bool) -> list[dict]:
-    """One dict per run: name, knob, value, role, mu, seed, overrides."""
+def settings(n: int, quick: bool, knobs=None) -> list[dict]:
+    """One dict per run: name, knob, value, role, mu, seed, overrides; ``knobs`` (names of
+    :data:`KNOBS`, default all) limits the knob rows (the reference, default and seed rows stay)."""
+    bad = sorted(set(knobs or ()) - set(KNOBS))
+    if bad:
+        raise ValueError(f"study --knobs: unknown knob(s) {', '.join(bad)}; allowed: "
+                         f"{', '.join(KNOBS)}")
     mus = [0.5] if quick else [0.5, 10.0]
     ref = REFERENCE_QUICK if quick else REFERENCE
     out = []
@@ -127,7 +133,7 @@ def settings(n: int, quick: bool) -> list[dict]:
             out.append(dict(name=f"{tag}/default_seed{s}", knob="seed", value=s, role="noise",
                             mu=mu, seed=s, over={}, n=n, quick=quick))
         for knob, (_, _, full, few) in KNOBS.items():
-            if mu != mus[0] and knob in MU05_ONLY:
+            if (mu != mus[0] and knob in MU05_ONLY) or (knobs and knob not in knobs):
                 continue
             d = _default_value(knob)
             for v in (few if quick else full):
@@ -471,10 +477,11 @@ def summary(runs: list[dict], micro: list[dict]) -> str:
 
 
 # ----------------------------------------------------------------------------- command
-def run_study(out_dir, n: int = 900, quick: bool = False, workers: int = 2, log=print) -> dict:
+def run_study(out_dir, n: int = 900, quick: bool = False, workers: int = 2, log=print,
+              knobs=None) -> dict:
+    specs = settings(n, quick, knobs)  # a bad knob name is refused before anything is written
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    specs = settings(n, quick)
     tasks = [("run", s) for s in sorted(specs, key=_cost_guess, reverse=True)]
     micro_dts = [0.1] if quick else MICRO_DT
     tasks += [("micro", d) for d in micro_dts]
@@ -512,7 +519,8 @@ def run_study(out_dir, n: int = 900, quick: bool = False, workers: int = 2, log=
                 reference=REFERENCE_QUICK if quick else REFERENCE,
                 noise="max over seeds of |X(default, seed s) - X(default, seed 1)|",
                 noise_seeds=list(NOISE_SEEDS[:1] if quick else NOISE_SEEDS),
-                knobs={k: (v[3] if quick else v[2]) for k, v in KNOBS.items()},
+                knobs={k: (v[3] if quick else v[2]) for k, v in KNOBS.items()
+                       if not knobs or k in knobs},
                 defaults={k: _default_value(k) for k in KNOBS})
     write_tables(out, runs, micro, meta)
     files = plot(out, runs, micro)
@@ -528,5 +536,9 @@ def study_command(args) -> int:
     n = args.n
     if args.quick and n == 900:
         n = 100
-    res = run_study(args.out, n=n, quick=args.quick, workers=args.workers)
+    try:
+        res = run_study(args.out, n=n, quick=args.quick, workers=args.workers, knobs=args.knobs)
+    except ValueError as exc:
+        print(f"taichi-dem study: {exc}", file=sys.stderr)
+        return 2
     return 0 if all(r.get("ok") for r in res["runs"]) else 1
