@@ -203,6 +203,20 @@ def test_backend_init_refuses_bad_arch_and_precision_and_keeps_the_runtime():
     assert backend.current() == before == ("cpu", 1, "f64", False)
 
 
+def test_backend_init_puts_numpy_blas_on_one_thread():
+    """backend.init (here with 2 Taichi threads) leaves numpy's BLAS on one thread: its sums do
+    not depend on the thread or core count, and no BLAS thread spins beside the run."""
+    code = ("import json, numpy, threadpoolctl\n"
+            "from taichi_dem.engine import backend\n"
+            "backend.init('cpu', 2, 'f64')\n"
+            "print(json.dumps([p['num_threads'] for p in threadpoolctl.threadpool_info()"
+            " if p['user_api'] == 'blas']))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    blas = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert blas and set(blas) == {1}
+
+
 # ---------------------------------------------------------------------------------- resume
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):

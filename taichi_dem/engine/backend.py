@@ -1,7 +1,8 @@
 """Taichi initialisation, done explicitly (never at import).
 
 ``init`` may be called again with the same settings (no-op) or with new ones (Taichi is reset,
-so every Simulation built before becomes invalid). Asking for an arch this machine does not
+so every Simulation built before becomes invalid). It also sets numpy's BLAS and OpenMP thread
+pools to one thread (threadpoolctl). Asking for an arch this machine does not
 have is an error (:class:`ArchUnavailable`), not Taichi's silent fall-back to the CPU.
 """
 
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import taichi as ti
 from taichi.lang import impl
+from threadpoolctl import threadpool_limits
 
 _current: tuple | None = None
 
@@ -35,6 +37,12 @@ def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: 
                   log_level=ti.WARN, offline_cache=True)
     if arch == "cpu":
         kwargs["cpu_max_num_threads"] = threads
+    # numpy's BLAS (OpenBLAS: pthreads that spin after each call) and any OpenMP pool run on one
+    # thread, whatever ``threads``: the analysis in a run is not BLAS-bound, its sums then do
+    # not depend on the thread or core count (determinism), and no pool spins beside the run.
+    # With OpenBLAS's default (a thread per core) quick runs took 157-180 s alone and 191-199 s
+    # two side by side on 2 cores, against 146-161 s with one (README "Sweeps")
+    threadpool_limits(limits=1)
     _current = None
     ti.init(**kwargs)
     used = impl.current_cfg().arch
