@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import dask
+import numpy as np
 import psutil
 import pytest
 
@@ -67,6 +68,13 @@ def _flaky(arg):
     return calls
 
 
+def _timed(arg):
+    """Sleeps ``arg["s"]`` s; returns (pid, start, end) (monotonic clock of this host)."""
+    t0 = time.monotonic()
+    time.sleep(arg["s"])
+    return os.getpid(), t0, time.monotonic()
+
+
 def _listening(pids) -> list[tuple[int, str, int]]:
     out = []
     for pid in pids:
@@ -89,6 +97,11 @@ def test_local_cluster_retries_and_listens_on_localhost_only(tmp_path):
         pids = [os.getpid(), *ex.client.run(os.getpid).values()]
         socks = _listening(pids)
         got = {o.key: o for o in ex.map(_flaky, items, retries=2, on_event=events.append)}
+        # one long task first, then short ones: the short ones all run on the other worker
+        # while the long one runs (a task is submitted when a thread is free, never queued
+        # behind a busy worker), and never more than 2 at a time
+        timed = {"long": {"s": 4.0}, **{f"short{i}": {"s": 0.2} for i in range(4)}}
+        spans = {o.key: o.result for o in ex.map(_timed, timed)}
         if ex.cluster.dashboard_link:  # the dashboard needs bokeh (in the sweep extra)
             assert ex.cluster.dashboard_link.startswith(f"http://{executor.LOCALHOST}:")
     assert {(o.result, o.error, o.attempts) for k, o in got.items() if k != "always"} == {
@@ -97,6 +110,10 @@ def test_local_cluster_retries_and_listens_on_localhost_only(tmp_path):
     assert "RuntimeError: always failing on call 3" in got["always"].error
     assert sorted(e["name"] for e in events) == ["always"] * 3 + ["ok"] + ["once"] * 2
     assert all(e["kind"] == "start" and e["pid"] in pids[1:] for e in events)
+    long_pid, _, long_end = spans.pop("long")
+    assert all(pid != long_pid and end < long_end for pid, _, end in spans.values()), spans
+    edges = sorted([(t0, 1) for _, t0, _ in spans.values()] + [(t1, -1) for *_, t1 in spans.values()])
+    assert max(np.cumsum([d for _, d in edges])) == 1  # the short ones one after another
     # scheduler, nannies, workers and dashboard: every listening socket on 127.0.0.1
     assert len({p for p, _, _ in socks}) == 3, socks  # the driver and both workers listen
     assert all(ip == executor.LOCALHOST for _, ip, _ in socks), socks

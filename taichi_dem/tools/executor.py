@@ -273,35 +273,56 @@ class Executor:
                  f"local cluster on {LOCALHOST}")
         return f"{where}, {self.n_workers()} workers" + (f", dashboard {dash}" if dash else "")
 
+    def threads(self) -> int:
+        """Worker threads connected now (at least 1: a scheduler without workers yet)."""
+        return max(1, sum(self.client.nthreads().values()))
+
     def map(self, fn: Callable, items: dict[str, Any], retries: int = 0,
-            on_event: Callable[[dict], None] | None = None, poll_s: float = 0.2) -> Iterator[Outcome]:
+            on_event: Callable[[dict], None] | None = None, poll_s: float = 0.2,
+            recount_s: float = 5.0) -> Iterator[Outcome]:
         """Run ``fn(item)`` for every item on the workers (in the order given, earlier first);
         yield an :class:`Outcome` per key as each finishes. A failed task (an exception, a dead
-        worker) is submitted again up to ``retries`` times. ``on_event(msg)`` gets every
-        :func:`announce` message, in the calling thread."""
+        worker) is submitted again up to ``retries`` times, before any item not yet started.
+        ``on_event(msg)`` gets every :func:`announce` message, in the calling thread.
+
+        No more tasks are in flight than the cluster has worker threads (counted again every
+        ``recount_s`` s, so workers that join are used): a task is submitted when a thread is
+        free for it. Submitting all at once lets Dask assign each task to a worker at once (every
+        task is its own task group, so none is queued on the scheduler), and it does not move
+        them later: measured, 8 runs submitted while both workers of a scheduler were busy all
+        went to one of them, the other idle for the rest of the sweep."""
         from distributed import as_completed
 
         events: queue.Queue = queue.Queue()
         self.client.subscribe_topic(TOPIC, lambda ev: events.put(ev[1]))
         attempts = {key: 0 for key in items}
         rank = {key: len(items) - i for i, key in enumerate(items)}
+        waiting = list(items)  # not yet submitted, in order (retries go first)
+        futures: dict = {}
+        ac = as_completed()
+        slots = {"n": self.threads(), "at": time.monotonic()}
 
-        def submit(key):
-            attempts[key] += 1
-            return self.client.submit(fn, items[key], key=f"{key}-{uuid.uuid4().hex[:8]}",
-                                      priority=rank[key], pure=False)
-
-        futures = {submit(key): key for key in items}
-        ac = as_completed(list(futures))
+        def top_up():
+            if time.monotonic() - slots["at"] > recount_s:
+                slots["n"], slots["at"] = self.threads(), time.monotonic()
+            while waiting and len(futures) < slots["n"]:
+                key = waiting.pop(0)
+                attempts[key] += 1
+                fut = self.client.submit(fn, items[key], key=f"{key}-{uuid.uuid4().hex[:8]}",
+                                         priority=rank[key], pure=False)
+                futures[fut] = key
+                ac.add(fut)
 
         def drain():
             while on_event is not None and not events.empty():
                 on_event(events.get())
 
         try:
-            while not ac.is_empty():
+            top_up()
+            while futures or waiting:
                 if not ac.has_ready():
                     drain()
+                    top_up()
                     time.sleep(poll_s)
                     continue
                 fut = next(ac)
@@ -312,15 +333,16 @@ class Executor:
                 except Exception as exc:  # the task raised, or its worker died (KilledWorker)
                     fut.release()
                     if attempts[key] <= retries:
-                        new = submit(key)
-                        futures[new] = key
-                        ac.add(new)
+                        waiting.insert(0, key)
+                        top_up()
                         continue
                     yield Outcome(key, None, f"{type(exc).__name__}: {exc}", attempts[key])
+                    top_up()
                     continue
                 # a result is kept on its worker while a future refers to it, and Dask runs
                 # the task again if that worker dies: let go of it at once
                 fut.release()
+                top_up()
                 yield Outcome(key, result, None, attempts[key])
             time.sleep(poll_s)  # events of the last tasks may still be on their way
             drain()
