@@ -5,6 +5,11 @@ here), into which every test loads its own state with ``set_state``.
 ``taichi_dem.engine.backend.init`` with other settings resets Taichi and invalidates every Simulation
 built before, so tests that need other thread counts or precision run in a subprocess
 (see tests/test_determinism.py).
+
+Compile time is most of this suite's time (measured: 11 of the slowest tests 923 s with an empty
+kernel cache, 274 s with a warm one), so under ``pytest -n K --dist loadgroup`` the tests that
+use a module-scoped fixture run on one worker (:func:`pytest_collection_modifyitems`): the
+fixture (a reference run, a compiled Simulation) is built once, not once per worker.
 """
 
 from __future__ import annotations
@@ -15,6 +20,17 @@ import pytest
 from taichi_dem import config
 from taichi_dem.engine import backend
 from taichi_dem.engine.simulation import Simulation
+
+
+def pytest_collection_modifyitems(config, items):
+    """Group the tests of a module that share a module-scoped fixture (module docstring)."""
+    for item in items:
+        defs = getattr(item, "_fixtureinfo", None)
+        if defs is None:
+            continue
+        if any(d[-1].scope == "module" for name, d in defs.name2fixturedefs.items()
+               if d and name in item.fixturenames):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 
 @pytest.fixture(scope="session", autouse=True)

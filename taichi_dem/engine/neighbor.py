@@ -24,7 +24,9 @@ for N discs and rebuilt from the positions whenever the discs may have used up t
   partners than its scratch slots, writes nothing past either bound and reports the counts; the
   NeighborList grows that buffer and builds again: never a silent truncation. ``grows`` counts
   the pair buffers replaced by larger ones, ``rebuilds`` the builds since
-  :meth:`NeighborList.reset_rebuilds`.
+  :meth:`NeighborList.reset_rebuilds`. Buffer sizes come from a short ladder (64, 96, 128, 192,
+  256, ...: :func:`bucket`): Taichi compiles a kernel for each field shape it meets, so a run
+  whose buffer grows in small steps would compile its step kernels again at every size.
 
 The kernels are methods of the objects that own the fields; fields of the caller (positions, box,
 box strain rate) and buffers that are replaced when they grow are passed in explicitly.
@@ -66,15 +68,23 @@ def _wrap(c, nc):
     return ti.select(c < 0, c + nc, ti.select(c >= nc, c - nc, c))
 
 
+def bucket(capacity: int) -> int:
+    """The smallest size >= ``capacity`` (and >= 64) of the form 2^k or 3 * 2^k: at most 1.5x
+    the request, few distinct sizes (module docstring)."""
+    size = 64
+    while size < capacity:
+        size = size * 3 // 2 if size & (size - 1) == 0 else size * 4 // 3
+    return size
+
+
 @ti.data_oriented
 class PairBuffer:
-    """Fixed-capacity per-pair storage; the NeighborList replaces it by a larger one when a
-    build finds more pairs than it holds. Forces and stretches are written by the pair loop."""
+    """Fixed-capacity per-pair storage (``capacity`` rounded up by :func:`bucket`); the
+    NeighborList replaces it by a larger one when a build finds more pairs than it holds. Forces and stretches are written by the pair loop."""
 
     def __init__(self, capacity: int, fp):
         backend.keep_alive(self)
-        self.capacity = int(capacity)
-        c = self.capacity
+        self.capacity = c = bucket(int(capacity))
         self.pair_i = ti.field(ti.i32, c)  # first disc (internal index)
         self.pair_j = ti.field(ti.i32, c)  # second disc, j > i
         self.xi = ti.field(fp, c)  # tangential spring stretch along t, m
