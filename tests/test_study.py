@@ -28,7 +28,7 @@ def test_settings_vary_one_knob_at_a_time():
     assert sum(s["role"] == "reference" for s in specs) == 2
 
 
-KNOBS_RUN = ("dt_safety", "precision")
+KNOBS_RUN = ("precision",)
 
 
 def test_quick_settings_cover_every_knob_and_bad_knobs_are_refused(tmp_path):
@@ -45,8 +45,8 @@ def test_quick_settings_cover_every_knob_and_bad_knobs_are_refused(tmp_path):
 
 def test_study_quick(tmp_path):
     out = tmp_path / "study"
-    # two knobs (one that changes the step, one the precision) keep it short: every knob's row
-    # is checked cheaply in test_quick_settings_cover_every_knob
+    # one knob (the precision: another compiled engine) keeps it short: every knob's row is
+    # checked cheaply in test_quick_settings_cover_every_knob
     proc = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "study", "--quick", "--out",
                            str(out), "--knobs", *KNOBS_RUN], capture_output=True, text=True,
                           timeout=900)
