@@ -121,17 +121,20 @@ def scenes(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def reference(scenes, tmp_path_factory):
-    """Uninterrupted in-process runs, computed once: {name: out dir}."""
+    """Uninterrupted runs, computed once: {name: out dir}. Each in a process of its own that
+    exits normally, so Taichi writes its compiled kernels to the offline cache, where the killed
+    runs of test_kill_resume_bitwise (which never write theirs) find them; an in-process run would
+    write them only when the test worker exits."""
     done = {}
 
     def get(name):
         if name not in done:
-            out = tmp_path_factory.mktemp(f"ref_{name}")
-            cfg_path, cfg = scenes[name]
-            job = Oedometer(cfg, out, mode="overwrite", quiet=True, render=False,
-                            config_toml=cfg_path.read_text())
-            job.run()
-            _KEEP.append(job)
+            out = tmp_path_factory.mktemp(f"ref_{name}") / "run"
+            cfg_path, _ = scenes[name]
+            res = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "run", str(cfg_path),
+                                  "--out", str(out), "--quiet", "--no-render"],
+                                 capture_output=True, text=True, timeout=600)
+            assert res.returncode == 0, res.stderr[-3000:]
             done[name] = out
         return done[name]
 
