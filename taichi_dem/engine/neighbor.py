@@ -80,7 +80,8 @@ def bucket(capacity: int) -> int:
 @ti.data_oriented
 class PairBuffer:
     """Fixed-capacity per-pair storage (``capacity`` rounded up by :func:`bucket`); the
-    NeighborList replaces it by a larger one when a build finds more pairs than it holds. Forces and stretches are written by the pair loop."""
+    NeighborList replaces it by a larger one when a build finds more pairs than it holds. Forces
+    and stretches are written by the pair loop."""
 
     def __init__(self, capacity: int, fp):
         backend.keep_alive(self)

@@ -318,11 +318,10 @@ class Executor:
                 on_event(events.get())
 
         try:
-            top_up()
             while futures or waiting:
+                top_up()
                 if not ac.has_ready():
                     drain()
-                    top_up()
                     time.sleep(poll_s)
                     continue
                 fut = next(ac)
@@ -334,15 +333,13 @@ class Executor:
                     fut.release()
                     if attempts[key] <= retries:
                         waiting.insert(0, key)
-                        top_up()
                         continue
                     yield Outcome(key, None, f"{type(exc).__name__}: {exc}", attempts[key])
-                    top_up()
                     continue
                 # a result is kept on its worker while a future refers to it, and Dask runs
                 # the task again if that worker dies: let go of it at once
                 fut.release()
-                top_up()
+                top_up()  # the next task starts before the caller handles this outcome
                 yield Outcome(key, result, None, attempts[key])
             time.sleep(poll_s)  # events of the last tasks may still be on their way
             drain()
