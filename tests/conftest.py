@@ -25,11 +25,8 @@ from taichi_dem.engine.simulation import Simulation
 def pytest_collection_modifyitems(config, items):
     """Group the tests of a module that share a module-scoped fixture (module docstring)."""
     for item in items:
-        defs = getattr(item, "_fixtureinfo", None)
-        if defs is None:
-            continue
-        if any(d[-1].scope == "module" for name, d in defs.name2fixturedefs.items()
-               if d and name in item.fixturenames):
+        info = getattr(item, "_fixtureinfo", None)  # the fixtures of the test's closure
+        if info and any(d and d[-1].scope == "module" for d in info.name2fixturedefs.values()):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 

@@ -131,8 +131,8 @@ def reference(scenes, tmp_path_factory):
         if name not in done:
             out = tmp_path_factory.mktemp(f"ref_{name}") / "run"
             cfg_path, _ = scenes[name]
-            res = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "run", str(cfg_path),
-                                  "--out", str(out), "--quiet", "--no-render"],
+            res = subprocess.run(CLI + ["run", str(cfg_path), "--out", str(out), "--quiet",
+                                        "--no-render"],
                                  capture_output=True, text=True, timeout=600)
             assert res.returncode == 0, res.stderr[-3000:]
             done[name] = out
