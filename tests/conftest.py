@@ -9,10 +9,13 @@ built before, so tests that need other thread counts or precision run in a subpr
 Compile time is most of this suite's time (measured: 11 of the slowest tests 923 s with an empty
 kernel cache, 274 s with a warm one), so under ``pytest -n K --dist loadgroup`` the tests that
 use a module-scoped fixture run on one worker (:func:`pytest_collection_modifyitems`): the
-fixture (a reference run, a compiled Simulation) is built once, not once per worker.
+fixture (a reference run, a compiled Simulation) is built once, not once per worker, and the
+kernels compile in the fast mode (below).
 """
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 import pytest
@@ -20,6 +23,12 @@ import pytest
 from taichi_dem import config
 from taichi_dem.engine import backend
 from taichi_dem.engine.simulation import Simulation
+
+
+# Kernels compile about twice as fast with the same results (engine/backend.py, checked by
+# test_compile_mode.py); set before any Taichi init, so the runs the tests start inherit it.
+# TAICHI_DEM_COMPILE=optimized runs the suite with the kernels of real runs.
+os.environ.setdefault("TAICHI_DEM_COMPILE", "fast")
 
 
 def pytest_collection_modifyitems(config, items):

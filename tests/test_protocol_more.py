@@ -153,7 +153,7 @@ def test_cli_threads_and_arch_overrides_and_f32_end_to_end(tmp_path):
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     rc, current = json.loads(res.stdout.splitlines()[-1])
-    assert rc == 0 and current == ["cpu", 2, "f32", False]
+    assert rc == 0 and current == ["cpu", 2, "f32", False, backend.compile_mode()]
     with RunReader(out / "run.h5") as run:
         assert run.config["backend"]["threads"] == 2 and run.config["backend"]["arch"] == "cpu"
         t = run.load_steps()
@@ -200,7 +200,7 @@ def test_backend_init_refuses_bad_arch_and_precision_and_keeps_the_runtime():
         backend.init("tpu", 1, "f64")
     with pytest.raises(ValueError, match=r"precision = 'f16': allowed 'f64' or 'f32'"):
         backend.init("cpu", 1, "f16")
-    assert backend.current() == before == ("cpu", 1, "f64", False)
+    assert backend.current() == before == ("cpu", 1, "f64", False, backend.compile_mode())
 
 
 def test_backend_init_puts_numpy_blas_on_one_thread():

@@ -4,15 +4,25 @@
 so every Simulation built before becomes invalid). It also sets numpy's BLAS and OpenMP thread
 pools to one thread (threadpoolctl). Asking for an arch this machine does not
 have is an error (:class:`ArchUnavailable`), not Taichi's silent fall-back to the CPU.
+
+Compile mode: the environment variable ``TAICHI_DEM_COMPILE`` = ``optimized`` (the default) or
+``fast``. ``fast`` turns off Taichi's control-flow-graph optimisation passes
+(``cfg_optimization=False``): kernels compile about twice as fast and run slower (the serial
+kernel at N = 9000: 6.7 M against 9.9 M particle-steps/s) with bitwise the same results (checked
+for every step kernel and both precisions by tests/test_compile_mode.py). The test suite, whose
+time is mostly compiling, uses it (tests/conftest.py); runs and benchmarks use the default.
 """
 
 from __future__ import annotations
+
+import os
 
 import taichi as ti
 from taichi.lang import impl
 from threadpoolctl import threadpool_limits
 
 _current: tuple | None = None
+COMPILE_MODES = {"optimized": {}, "fast": {"cfg_optimization": False}}  # -> extra ti.init options
 
 
 class ArchUnavailable(ValueError):
@@ -24,7 +34,8 @@ def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: 
     count, f64 | f32. Raises :class:`ArchUnavailable` (and leaves Taichi uninitialised) when
     Taichi would run a GPU arch on the CPU because the device or driver is missing."""
     global _current
-    key = (arch, threads, precision, debug)
+    mode = compile_mode()
+    key = (arch, threads, precision, debug, mode)
     if _current == key:
         return
     archs = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan, "gpu": ti.gpu}
@@ -34,7 +45,7 @@ def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: 
         raise ValueError(f"precision = {precision!r}: allowed 'f64' or 'f32'")
     fp = ti.f64 if precision == "f64" else ti.f32
     kwargs = dict(arch=archs[arch], default_fp=fp, default_ip=ti.i32, debug=debug,
-                  log_level=ti.WARN, offline_cache=True)
+                  log_level=ti.WARN, offline_cache=True, **COMPILE_MODES[mode])
     if arch == "cpu":
         kwargs["cpu_max_num_threads"] = threads
     # numpy's BLAS (OpenBLAS: pthreads that spin after each call) and any OpenMP pool run on one
@@ -55,6 +66,15 @@ def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: 
     _current = key
 
 
+def compile_mode() -> str:
+    """The compile mode ``TAICHI_DEM_COMPILE`` asks for (module docstring); ValueError if unknown."""
+    mode = os.environ.get("TAICHI_DEM_COMPILE", "").strip() or "optimized"
+    if mode not in COMPILE_MODES:
+        raise ValueError(f"environment variable TAICHI_DEM_COMPILE = {mode!r}: allowed "
+                         f"{sorted(COMPILE_MODES)} (unset = 'optimized')")
+    return mode
+
+
 def init_from_config(cfg) -> None:
     init(cfg.backend.arch, cfg.backend.threads, cfg.numerics.precision)
 
@@ -72,5 +92,5 @@ def keep_alive(obj) -> None:
 
 
 def current() -> tuple | None:
-    """(arch, threads, precision, debug) of the live Taichi runtime, or None."""
+    """(arch, threads, precision, debug, compile mode) of the live Taichi runtime, or None."""
     return _current

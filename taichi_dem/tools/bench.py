@@ -101,7 +101,8 @@ def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch
                 "mean_contacts": 2 * len(c.pairs) / n, "pairs_listed": int(sim.nl.npairs[None]),
                 "rebuilds_per_1000_steps": 1000 * (sim.nl.rebuilds - r0) / (repeat * steps),
                 "packing_fraction": n * math.pi * cfg.physics.radius**2 / float(np.prod(sim.state(False).box)),
-                "dt_s": sim.dt, "machine": machine(), "load_before": load0,
+                "dt_s": sim.dt, "machine": machine(), "compile": backend.compile_mode(),
+                "load_before": load0,
                 "load_after": os.getloadavg()[0],
             })
     return results
