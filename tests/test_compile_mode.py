@@ -1,6 +1,8 @@
 """The fast compile mode (``TAICHI_DEM_COMPILE=fast``, engine/backend.py) that the test suite
-runs in gives bitwise the results of the default (optimized) kernels: each step kernel, both
-precisions and the non-default force options, on a dense packing under the stress servo with
+runs in gives bitwise the results of the default (optimized) kernels. The three step kernels in
+double precision are compared across the modes by tests/test_determinism.py (its two-thread
+process runs optimized, against this suite's fast one-thread serial kernel); here single
+precision with the non-default force options, on a dense packing under the stress servo with
 neighbour-list rebuilds, each mode in its own process. And an unknown mode is refused."""
 
 from __future__ import annotations
@@ -21,8 +23,7 @@ from taichi_dem.engine.simulation import Simulation
 from taichi_dem.tools.scenes import bench_config, dense_scene, start_servo
 
 N, STEPS = 300, 1500
-CASES = [(1, "serial", "f64", {}), (2, "parallel", "f64", {}), (2, "persistent", "f64", {}),
-         (1, "serial", "f32", {"friction_bound": "net", "min_separation_rule": "cap"})]
+CASES = [(1, "serial", "f32", {"friction_bound": "net", "min_separation_rule": "cap"})]
 rows = []
 for threads, kernel, precision, physics in CASES:
     cfg = bench_config(N, "cpu", threads, kernel).replace(numerics={"precision": precision},
@@ -53,11 +54,10 @@ def _run(mode: str):
 def test_fast_compile_mode_gives_the_optimized_bits():
     (m_opt, optimized), (m_fast, fast) = _run("optimized"), _run("fast")
     assert (m_opt, m_fast) == ("optimized", "fast")
-    assert len(optimized) == 4
+    assert len(optimized) == 1
     for row in optimized:
-        assert row[4] > 0, row  # the servo compacts the packing: the list was rebuilt
+        assert row[3] == "serial" and row[4] > 0, row  # the servo compacts: the list was rebuilt
     assert fast == optimized
-    assert len({row[5] for row in optimized[:3]}) == 1  # and the kernels agree with each other
 
 
 def test_unknown_compile_mode_is_refused(monkeypatch):

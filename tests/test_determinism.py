@@ -2,7 +2,9 @@
 repeated runs, for a fresh Simulation, and for every step kernel (serial, parallel, persistent)
 on 1 thread (this process) and 2 threads (a subprocess, so this process keeps the session's
 1-thread Taichi runtime): a dense packing of 300 discs under the stress servo through three load
-steps, comparing the state, the tangential history and the stress tensor after each."""
+steps, comparing the state, the tangential history and the stress tensor after each. The
+two-thread process compiles in the default (optimized) mode of real runs, this one in the
+suite's fast mode (tests/conftest.py): the comparison covers the two modes as well."""
 
 import math
 import os
@@ -75,7 +77,7 @@ from taichi_dem.engine import backend
 threads = int(sys.argv[1])
 backend.init("cpu", threads, "f64")
 import test_determinism as td
-out = {}
+out = {"mode": np.array(backend.compile_mode())}
 for kernel in td.KERNELS:
     sim, records = td.load_steps(threads, kernel)
     out[f"{kernel}/kernel"] = np.array(sim.kernel)
@@ -90,7 +92,8 @@ def kernels_in_subprocess(threads, tmp_path):
     out = tmp_path / f"t{threads}.npz"
     here = os.path.dirname(os.path.abspath(__file__))
     res = subprocess.run([sys.executable, "-c", _SCRIPT, str(threads), here, str(out)],
-                         capture_output=True, text=True, timeout=900)
+                         capture_output=True, text=True, timeout=900,
+                         env=dict(os.environ, TAICHI_DEM_COMPILE="optimized"))
     assert res.returncode == 0, res.stderr[-3000:]
     return dict(np.load(out))
 
@@ -160,6 +163,7 @@ def test_kernels_bitwise_on_one_thread(serial_load_steps, kernel):
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPUs for a 2-thread team")
 def test_kernels_bitwise_on_two_threads(serial_load_steps, tmp_path):
     got = kernels_in_subprocess(2, tmp_path)
+    assert str(got["mode"]) == "optimized"
     for kernel in KERNELS:
         assert str(got[f"{kernel}/kernel"]) == kernel  # no fallback
         records = [{key: got[f"{kernel}/{i}/{key}"] for key in serial_load_steps[0]}
