@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -70,6 +71,25 @@ def test_sweep_benchmark_lays_out_the_runs_as_the_sweep_hands_them_out():
     assert list_schedule([5.0, 1.0, 1.0, 1.0], 2) == (5.0, 1)
     assert list_schedule([1.0, 1.0, 1.0], 1) == (3.0, 3)
     assert list_schedule([2.0, 3.0], 4) == (3.0, 1)
+
+
+def test_sweep_benchmark_rounds_rotate_the_phases_and_report_medians():
+    """``--rounds K``: every phase takes each place in the order (sequential, bare, sweep
+    rotated); the reported numbers are the medians over the rounds; bad counts are refused."""
+    from taichi_dem.tools import bench_sweep as bs
+
+    orders = bs.phase_orders(4)
+    assert orders[:3] == [("sequential", "bare", "sweep"), ("bare", "sweep", "sequential"),
+                          ("sweep", "sequential", "bare")] and orders[3] == orders[0]
+    for k in range(3):
+        assert {o[k] for o in orders[:3]} == set(bs.PHASES)
+    rounds = [{key: float(v) for key in bs.MEDIAN_KEYS} for v in (1.9, 1.3, 2.1)]
+    rounds[1]["speedup"] = 5.0
+    med = bs.medians(rounds)
+    assert med["speedup"] == 2.1 and med["bare_speedup"] == 1.9 and set(med) == set(bs.MEDIAN_KEYS)
+    with pytest.raises(ValueError, match="rounds = 0"):
+        bs.bench_sweep(Path("/nonexistent/never-written"), rounds=0)
+    assert not Path("/nonexistent/never-written").exists()
 
 
 def test_side_by_side_runs_k_processes_at_a_time_and_raises_on_failure(tmp_path):
