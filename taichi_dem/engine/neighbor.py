@@ -168,23 +168,29 @@ class NeighborList:
     def load_history(self, i: np.ndarray, j: np.ndarray, xi: np.ndarray):
         """Write a tangential history as the previous list: pairs i < j (disc slots, sorted by
         (i, j)) with stretch xi (m) along their tangent; disc slots unchanged."""
-        if len(i) == 0:
-            self.old_start.from_numpy(np.zeros(self.n + 1, np.int32))
-            self.old_of_new.from_numpy(np.arange(self.n, dtype=np.int32))
-            return
         if len(i) > self.pb.capacity:
             self.pb = PairBuffer(int(1.5 * len(i)), self.fp)
             self.grows += 1
         start = np.zeros(self.n + 1, np.int64)
         np.add.at(start, i + 1, 1)
-        self.old_start.from_numpy(np.cumsum(start).astype(np.int32))
-        oj = np.zeros(self.pb.capacity, np.int32)
-        ox = np.zeros(self.pb.capacity, self._np_fp)
-        oj[: len(j)] = j
-        ox[: len(xi)] = xi
-        self.pb.old_j.from_numpy(oj)
-        self.pb.old_xi.from_numpy(ox)
-        self.old_of_new.from_numpy(np.arange(self.n, dtype=np.int32))
+        m = len(j)
+        oj = np.zeros(max(m, 1), np.int32)
+        ox = np.zeros(max(m, 1), self._np_fp)
+        oj[:m] = j
+        ox[:m] = xi
+        # one kernel, not a from_numpy per field (compiled again for every list: Simulation)
+        self._load_old(self.pb, np.cumsum(start).astype(np.int32), oj, ox, m)
+
+    @ti.kernel
+    def _load_old(self, pb: ti.template(), start: ti.types.ndarray(), oj: ti.types.ndarray(),
+                  ox: ti.types.ndarray(), m: ti.i32):
+        for k in range(self.n + 1):
+            self.old_start[k] = start[k]
+        for k in range(self.n):
+            self.old_of_new[k] = k
+        for k in range(m):
+            pb.old_j[k] = oj[k]
+            pb.old_xi[k] = ox[k]
 
     def build(self, position, box, rate, box_np):
         """Build the list for ``position`` (field (n,) of 2-vectors, m) in ``box`` (0-d field,

@@ -209,19 +209,13 @@ class Simulation:
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"state.{name}: shape {arr.shape}, need finite values (no NaN or inf)")
         position = np.mod(state.position, box)
-        self.position.from_numpy(position.astype(self._np_fp))
-        self.velocity.from_numpy(state.velocity.astype(self._np_fp))
-        self.omega.from_numpy(state.angular_velocity.astype(self._np_fp))
-        self.particle_id.from_numpy(np.arange(n, dtype=np.int32))
-        self.box[None] = box.tolist()
-        self.rate[None] = state.rate.tolist()
-        self._step[None] = state.step
-        self._time[None] = state.time
-        self._stop[None] = 0
-        self._err[None] = 0
-        self._calm[None] = 0
+        fp = self._np_fp
+        self._import_discs(np.ascontiguousarray(position, fp), np.ascontiguousarray(state.velocity, fp),
+                           np.ascontiguousarray(state.angular_velocity, fp))
+        rate = state.rate
+        self._import_scalars(float(box[0]), float(box[1]), float(rate[0]), float(rate[1]),
+                             int(state.step), float(state.time))
         # history given in original ids -> "previous list" so the normal transfer applies
-        self.nl.npairs[None] = 0
         self._load_history(state.history_pairs, state.history_displacement, position, box)
         self.nl.reset_rebuilds()  # the disc-sort schedule counts rebuilds since set_state
         self._pending_rebuild = False
@@ -233,6 +227,67 @@ class Simulation:
     def _np_fp(self):
         return np.float64 if self.fp == ti.f64 else np.float32
 
+    # The state goes in and out through these few kernels rather than a to_numpy / from_numpy /
+    # [None] access per field: Taichi compiles each of those for its field, i.e. again for every
+    # Simulation (~0.1 s each with a cold cache; ~25 of them per Simulation before). Copies of
+    # the same dtype: the bits are those of the fields.
+    @ti.kernel
+    def _import_discs(self, x: ti.types.ndarray(), v: ti.types.ndarray(), w: ti.types.ndarray()):
+        for i in range(self.n):
+            self.position[i] = ti.Vector([x[i, 0], x[i, 1]])
+            self.velocity[i] = ti.Vector([v[i, 0], v[i, 1]])
+            self.omega[i] = w[i]
+            self.particle_id[i] = i
+
+    @ti.kernel
+    def _import_scalars(self, b0: ti.f64, b1: ti.f64, r0: ti.f64, r1: ti.f64, step: ti.i64,
+                        time: ti.f64):
+        self.box[None] = ti.Vector([b0, b1])
+        self.rate[None] = ti.Vector([r0, r1])
+        self._step[None] = step
+        self._time[None] = time
+        self._stop[None] = 0
+        self._err[None] = 0
+        self._calm[None] = 0
+        self.nl.npairs[None] = 0
+
+    @ti.kernel
+    def _export_discs(self, x: ti.types.ndarray(), v: ti.types.ndarray(), w: ti.types.ndarray(),
+                      f: ti.types.ndarray(), pid: ti.types.ndarray(), box_rate: ti.types.ndarray()):
+        for i in range(self.n):
+            for d in ti.static(range(2)):
+                x[i, d] = self.position[i][d]
+                v[i, d] = self.velocity[i][d]
+                f[i, d] = self.force[i][d]
+            w[i] = self.omega[i]
+            pid[i] = self.particle_id[i]
+        for d in ti.static(range(2)):
+            box_rate[d] = self.box[None][d]
+            box_rate[2 + d] = self.rate[None][d]
+
+    @ti.kernel
+    def _export_pairs(self, pb: ti.template(), k: ti.i32, pi: ti.types.ndarray(),
+                      pj: ti.types.ndarray(), f: ti.types.ndarray(), xi: ti.types.ndarray()):
+        for c in range(k):
+            pi[c] = pb.pair_i[c]
+            pj[c] = pb.pair_j[c]
+            f[c, 0] = pb.force[c][0]
+            f[c, 1] = pb.force[c][1]
+            xi[c] = pb.xi[c]
+
+    def _discs(self) -> dict:
+        """The disc fields in internal slot order as float64 / int arrays (see above): position,
+        velocity (N, 2), omega (N,), force (N, 2), pid (N,) original ids, box, rate (2,)."""
+        n, fp = self.n, self._np_fp
+        a = dict(position=np.empty((n, 2), fp), velocity=np.empty((n, 2), fp), omega=np.empty(n, fp),
+                 force=np.empty((n, 2), fp), pid=np.empty(n, np.int32), box_rate=np.empty(4, fp))
+        self._export_discs(a["position"], a["velocity"], a["omega"], a["force"], a["pid"],
+                           a["box_rate"])
+        out = {k: v.astype(np.float64) for k, v in a.items() if k not in ("pid", "box_rate")}
+        out["pid"] = a["pid"]
+        out["box"], out["rate"] = a["box_rate"][:2].astype(np.float64), a["box_rate"][2:].astype(np.float64)
+        return out
+
     def _load_history(self, pairs, disp, position, box):
         """Hand a tangential history (pairs (H, 2) original ids, stretch vectors (H, 2) m) to the
         neighbour list as its previous list: scalar stretches along each pair's tangent."""
@@ -242,9 +297,9 @@ class Simulation:
         order = np.lexsort((j, i))
         self.nl.load_history(i[order], j[order], xi[order])
 
-    def _order(self):
-        """inverse permutation: internal slot of each original id."""
-        pid = self.particle_id.to_numpy()
+    def _order(self, pid=None):
+        """inverse permutation: internal slot of each original id (``pid``: the slots' ids)."""
+        pid = self._discs()["pid"] if pid is None else pid
         inv = np.empty_like(pid)
         inv[pid] = np.arange(self.n, dtype=pid.dtype)
         return inv
@@ -252,14 +307,12 @@ class Simulation:
     def state(self, history: bool = True) -> State:
         """Current state in original id order (copies); ``history=False`` leaves the tangential
         history empty (cheaper, e.g. for a frame)."""
-        inv = self._order()
-        hp, hd = self.history() if history else (None, None)
-        return State(position=self.position.to_numpy().astype(np.float64)[inv],
-                     velocity=self.velocity.to_numpy().astype(np.float64)[inv],
-                     angular_velocity=self.omega.to_numpy().astype(np.float64)[inv],
-                     box=self.box.to_numpy().astype(np.float64),
-                     rate=self.rate.to_numpy().astype(np.float64), step=self.step,
-                     time=self.time, history_pairs=hp, history_displacement=hd)
+        a = self._discs()
+        inv = self._order(a["pid"])
+        hp, hd = self.history(a) if history else (None, None)
+        return State(position=a["position"][inv], velocity=a["velocity"][inv],
+                     angular_velocity=a["omega"][inv], box=a["box"], rate=a["rate"],
+                     step=self.step, time=self.time, history_pairs=hp, history_displacement=hd)
 
     @property
     def step(self) -> int:
@@ -280,19 +333,24 @@ class Simulation:
     def calm(self, steps: int):
         self._calm[None] = int(steps)
 
-    def _pair_arrays(self):
+    def _pair_arrays(self, discs=None):
         """Listed pairs: (i, j) original ids, branch x_j - x_i (M, 2) m, force on i (M, 2) N,
-        tangential stretch (M,) m."""
+        tangential stretch (M,) m. ``discs``: :meth:`_discs` of the current state, if at hand."""
         k = int(self.nl.npairs[None])
-        pid = self.particle_id.to_numpy().astype(np.int64)
-        pb = self.nl.pb
-        i, j = pid[pb.pair_i.to_numpy()[:k]], pid[pb.pair_j.to_numpy()[:k]]
-        return (i, j, self._branch(i, j), pb.force.to_numpy()[:k].astype(np.float64),
-                pb.xi.to_numpy()[:k].astype(np.float64))
+        a = self._discs() if discs is None else discs
+        pid = a["pid"].astype(np.int64)
+        m, fp = max(k, 1), self._np_fp
+        pi, pj = np.empty(m, np.int32), np.empty(m, np.int32)
+        f, xi = np.empty((m, 2), fp), np.empty(m, fp)
+        self._export_pairs(self.nl.pb, k, pi, pj, f, xi)
+        i, j = pid[pi[:k]], pid[pj[:k]]
+        pos = a["position"][self._order(a["pid"])]
+        return (i, j, minimum_image(pos[j] - pos[i], a["box"]), f[:k].astype(np.float64),
+                xi[:k].astype(np.float64))
 
-    def history(self) -> tuple[np.ndarray, np.ndarray]:
+    def history(self, discs=None) -> tuple[np.ndarray, np.ndarray]:
         """Tangential history: (pairs (H,2) original ids i<j, stretch vectors (H,2) m)."""
-        i, j, d, _, xi = self._pair_arrays()
+        i, j, d, _, xi = self._pair_arrays(discs)
         keep = xi != 0
         i, j, xi, d = i[keep], j[keep], xi[keep], d[keep]
         swap = i > j  # reversing the pair flips the branch and t, not the scalar stretch xi
@@ -300,11 +358,6 @@ class Simulation:
         i, j = np.minimum(i, j), np.maximum(i, j)
         order = np.lexsort((j, i))
         return np.stack([i, j], 1)[order], (xi[:, None] * unit_tangent(d))[order]
-
-    def _branch(self, i, j):
-        """Minimum-image x_j - x_i (M, 2) m for original ids i, j (numpy)."""
-        pos = self.position.to_numpy().astype(np.float64)[self._order()]
-        return minimum_image(pos[j] - pos[i], self.box.to_numpy().astype(np.float64))
 
     def contacts(self) -> Contacts:
         """Touching pairs (gap < 0) with their forces, original ids, sorted by (i, j)."""
@@ -324,7 +377,8 @@ class Simulation:
     def disc_forces(self) -> np.ndarray:
         """Total pair force on each disc (N, 2) N, original id order, from the last force
         evaluation (the last step's, or set_state's)."""
-        return self.force.to_numpy().astype(np.float64)[self._order()]
+        a = self._discs()
+        return a["force"][self._order(a["pid"])]
 
     def coordination(self) -> np.ndarray:
         """Number of touching neighbours of each disc (N,), original id order."""
