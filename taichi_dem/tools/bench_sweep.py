@@ -21,7 +21,8 @@ machine gives side by side without any scheduler, and ``sweep_vs_bare`` the swee
 rotated: sequential/bare/sweep, then bare/sweep/sequential, ...), so that a drift of the host's
 speed (a shared VM: the same run's wall moved by up to 50 % between phases minutes apart) falls
 on every phase alike; each round's ratios use that round's phases only, and the result reports
-every round and the median of each number over the rounds.
+every round and the median of each number over the rounds. Each round's numbers are written to
+its folder (``round.json``) as it ends.
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ def bench_sweep(out: Path, runs: int = 4, workers: int = 2, base: Path = QUICK,
         where = out if rounds == 1 else out / f"round{k + 1}"
         res = one_round(sweep, where, workers, order)
         res.update(runs=runs, workers=workers, base=str(base), round=k + 1, order=list(order))
+        (where / "round.json").write_text(json.dumps(res) + "\n")  # kept if a later round is cut
         per_round.append(res)
     return {"runs": runs, "workers": workers, "base": str(base), "n_rounds": rounds,
             "sweep_rc": max(r["sweep_rc"] for r in per_round), **medians(per_round),
