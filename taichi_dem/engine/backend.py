@@ -9,8 +9,9 @@ Compile mode: the environment variable ``TAICHI_DEM_COMPILE`` = ``optimized`` (t
 ``fast``. ``fast`` turns off Taichi's control-flow-graph optimisation passes
 (``cfg_optimization=False``): kernels compile about twice as fast and run slower (the serial
 kernel at N = 9000: 6.7 M against 9.9 M particle-steps/s) with bitwise the same results (checked
-for every step kernel and both precisions by tests/test_compile_mode.py). The test suite, whose
-time is mostly compiling, uses it (tests/conftest.py); runs and benchmarks use the default.
+for the three step kernels by tests/test_determinism.py and for single precision with the
+non-default force options by tests/test_compile_mode.py). The test suite, whose time is mostly
+compiling, uses it (tests/conftest.py); runs and benchmarks use the default.
 """
 
 from __future__ import annotations

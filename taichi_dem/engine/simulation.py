@@ -297,9 +297,8 @@ class Simulation:
         order = np.lexsort((j, i))
         self.nl.load_history(i[order], j[order], xi[order])
 
-    def _order(self, pid=None):
+    def _order(self, pid):
         """inverse permutation: internal slot of each original id (``pid``: the slots' ids)."""
-        pid = self._discs()["pid"] if pid is None else pid
         inv = np.empty_like(pid)
         inv[pid] = np.arange(self.n, dtype=pid.dtype)
         return inv
