@@ -116,3 +116,13 @@ def test_side_by_side_runs_k_processes_at_a_time_and_raises_on_failure(tmp_path)
     assert max(walls) <= wall < sum(walls)  # they overlapped, none cut short
     with pytest.raises(subprocess.CalledProcessError):
         side_by_side([[sys.executable, "-c", "raise SystemExit(3)"]], 2)
+
+
+@pytest.mark.parametrize("args, key", [(["--reps", "0"], "--reps 0"), (["--threads", "1"], "--threads 1"),
+                                       (["--n", "1"], "--n 1"), (["--relax", "-5"], "--relax -5")])
+def test_team_probe_refuses_bad_arguments_before_any_compute(args, key, capsys):
+    from taichi_dem.tools import bench_team
+
+    with pytest.raises(SystemExit) as exc:
+        bench_team.main(args)
+    assert exc.value.code == 2 and key in capsys.readouterr().err

@@ -10,6 +10,8 @@
 * ``sweep`` — the sweep file (grid, set, case, where, cluster), run names, validation.
 * ``sweep_run`` — ``taichi-dem sweep``: running a sweep, restartable; manifest and CSV.
 * ``bench_sweep`` — sweep throughput against the same runs one after another.
+* ``bench_team`` — the pair loop on a persistent-thread team: one thread, split, with barriers
+  (imports Taichi at import: its probe kernels are module-level).
 * ``ensemble`` — ``taichi-dem ensemble``: statistics over seeds, group differences.
 * ``ensemble_report`` — its HTML report (Figs. 2, 4, 5, 12 with error bars).
 * ``trends`` — ``ensemble --trends``: the paper's six trends, each with its interval and verdict.
