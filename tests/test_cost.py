@@ -122,3 +122,23 @@ def test_calibrate_writes_a_model_the_estimate_reads(tmp_path, monkeypatch):
     assert set(model.costs) == {("serial", 1)} and "CPUs" in model.measured_on
     est = estimate_run(config.Config().replace(system={"n": 120}), cost_model=model)
     assert est["seconds"] > 0
+
+
+def _pair(serial, persistent):
+    return cost.CostModel({("serial", 1): cost.StepCost(*serial),
+                           ("persistent", 2): cost.StepCost(*persistent)}, "synthetic")
+
+
+def test_crossover_is_where_the_persistent_kernel_stays_no_dearer():
+    # cheaper per disc, dearer overhead: from N = gap / slope on
+    m = _pair((2e-6, 4e-8, 2e-8), (3e-5, 2e-8, 1e-8))
+    n0 = cost.crossover(m, 1.0)
+    s, p = m.costs[("serial", 1)], m.costs[("persistent", 2)]
+    assert n0 == pytest.approx((3e-5 - 2e-6) / (6e-8 - 3e-8), rel=1e-12)
+    assert p.seconds(2 * n0, 2 * n0) < s.seconds(2 * n0, 2 * n0)
+    # dearer per disc, cheaper overhead (the fit of the 2-core development machine,
+    # 2026-12-17): cheaper only for tiny N, so there is no N from which on it wins
+    m = _pair((3.27e-6, 3.88e-8, 2.06e-8), (3.20e-6, 7.04e-8, 1.02e-8))
+    assert cost.crossover(m, 1.0) == math.inf and cost.crossover(m, 2.5) == math.inf
+    # the same cost per disc and a cheaper overhead: from N = 0
+    assert cost.crossover(_pair((2e-6, 4e-8, 2e-8), (1e-6, 4e-8, 2e-8)), 1.0) == 0.0

@@ -153,14 +153,15 @@ def fit(rows: list[dict], measured_on: str) -> CostModel:
 
 
 def crossover(model: CostModel, pairs_per_disc: float) -> float:
-    """N from which the persistent kernel on 2 threads is no dearer than the serial kernel on 1
-    under ``model`` (math.inf if never)."""
+    """N from which on the persistent kernel on 2 threads is no dearer than the serial kernel on
+    1 under ``model`` (math.inf if there is no such N: a persistent kernel whose cost per disc
+    grows faster is dearer for every large N, even if it is cheaper for small ones)."""
     s, p = model.costs[("serial", 1)], model.costs[("persistent", 2)]
     slope = (s.per_disc_s + s.per_pair_s * pairs_per_disc) - (p.per_disc_s + p.per_pair_s * pairs_per_disc)
     gap = p.overhead_s - s.overhead_s
     if slope > 0:
         return max(gap / slope, 0.0)
-    return 0.0 if gap <= 0 else math.inf
+    return 0.0 if slope == 0 and gap <= 0 else math.inf
 
 
 PERSISTENT_MIN_N = math.ceil(crossover(DEFAULT, PAIRS_PER_DISC["dense"]))  # discs
