@@ -68,23 +68,70 @@ def test_step_cost_uses_the_largest_measured_thread_count():
     assert model.step_cost("parallel", 2) is None
 
 
-def test_auto_rule_follows_the_default_model():
-    n0 = cost.PERSISTENT_MIN_N
+def _model(**costs):
+    """A CostModel of (overhead, per disc, per pair) triples keyed kernel_threads."""
+    return cost.CostModel({(k.rsplit("_", 1)[0], int(k.rsplit("_", 1)[1])): cost.StepCost(*c)
+                           for k, c in costs.items()}, "synthetic")
+
+
+def test_auto_rule_takes_another_kernel_only_at_the_margin():
     ppd = cost.PAIRS_PER_DISC["dense"]
-    s, p = cost.DEFAULT.costs[("serial", 1)], cost.DEFAULT.costs[("persistent", 2)]
-    assert p.seconds(n0, ppd * n0) <= s.seconds(n0, ppd * n0)
-    assert p.seconds(n0 - 1, ppd * (n0 - 1)) > s.seconds(n0 - 1, ppd * (n0 - 1))
+    serial = (1e-5, 4e-8, 2e-8)
+    t_serial = lambda n: cost.StepCost(*serial).seconds(n, ppd * n)  # noqa: E731
+    # persistent at half the serial cost per disc, a larger overhead: serial for small N, then
+    # persistent from where it is AUTO_MARGIN times faster, never before
+    m = _model(serial_1=serial, serial_2=serial, persistent_2=(2e-4, 2e-8, 1e-8))
+    p = m.costs[("persistent", 2)]
+    picks = {n: cost.auto_kernel(m, 2, n) for n in range(100, 60001, 100)}
+    first = min(n for n, k in picks.items() if k == "persistent")
+    assert all(k == "serial" for n, k in picks.items() if n < first)
+    assert all(k == "persistent" for n, k in picks.items() if n >= first)
+    assert p.seconds(first, ppd * first) * cost.AUTO_MARGIN <= t_serial(first)
+    assert p.seconds(first - 100, ppd * (first - 100)) * cost.AUTO_MARGIN > t_serial(first - 100)
+    # one thread: never the persistent kernel, whatever its fit says
+    m1 = _model(serial_1=serial, persistent_1=(0.0, 1e-9, 1e-9))
+    assert cost.auto_kernel(m1, 1, 10**6) == "serial"
+    # 10 % faster is inside the scatter: serial
+    m = _model(serial_1=serial, serial_2=serial, persistent_2=tuple(0.9 * c for c in serial))
+    assert cost.auto_kernel(m, 2, 9000) == "serial"
+    # the cheaper of two that both clear the margin; a thread count above the measured ones
+    # uses the largest measured below it
+    m = _model(serial_1=serial, serial_2=serial, persistent_2=tuple(0.5 * c for c in serial),
+               parallel_2=tuple(0.3 * c for c in serial))
+    assert cost.auto_kernel(m, 2, 9000) == "parallel" and cost.auto_kernel(m, 8, 9000) == "parallel"
+    assert cost.auto_kernel(_model(parallel_2=(0, 1e-12, 0)), 2, 9000) == "serial"  # no serial fit
+
+
+def test_step_kernel_follows_the_calibration_file(tmp_path, monkeypatch):
     two = config.Config().replace(backend={"threads": 2}).backend
-    assert cost.step_kernel(two, n0 - 1) == "serial"
-    assert cost.step_kernel(two, n0) == "persistent"
-    assert cost.step_kernel(config.Config().backend, 10**6) == "serial"  # one thread
+    assert cost.step_kernel(config.Backend(kernel="persistent", threads=2), 10) == "persistent"
     gpu = config.Config().replace(backend={"arch": "cuda"}).backend
     assert cost.step_kernel(gpu, 10) == "parallel"
+    # the shipped fit (the 2-vCPU development machine): serial from a few hundred discs on 2
+    # threads (persistent below, where its smaller overhead is 1.25x), always on 1
+    monkeypatch.setenv("TAICHI_DEM_COST_FILE", str(tmp_path / "none.json"))
+    for n in (900, 9000, 144000, 10**6):
+        assert cost.step_kernel(two, n) == "serial"
+    for n in (10, 60, 900, 10**6):
+        assert cost.step_kernel(config.Config().backend, n) == "serial"
+    # a machine whose calibration has the persistent kernel twice as fast on 2 threads
+    path = tmp_path / "fast.json"
+    fast = _model(serial_1=(3e-6, 4e-8, 2e-8), serial_2=(3e-6, 4e-8, 2e-8),
+                  persistent_2=(3e-6, 2e-8, 1e-8))
+    path.write_text(json.dumps(fast.to_json()))
+    monkeypatch.setenv("TAICHI_DEM_COST_FILE", str(path))
+    assert cost.step_kernel(two, 9000) == "persistent"
+    assert cost.step_kernel(config.Config().backend, 9000) == "serial"  # one thread
+    est = estimate_run(config.Config().replace(system={"n": 9000}, backend={"threads": 2}))
+    assert est["kernel"] == "persistent" and "measured on synthetic" in est["message"]
+    path.write_text("{broken")
+    with pytest.raises(ValueError, match="fast.json: not JSON"):
+        cost.step_kernel(two, 9000)
 
 
 def test_estimate_sums_the_step_cost_over_the_load_steps():
     model = cost.CostModel(dict(TRUE), "synthetic")
-    cfg = config.Config().replace(system={"n": 3000}, backend={"threads": 2})
+    cfg = config.Config().replace(system={"n": 3000}, backend={"threads": 2, "kernel": "persistent"})
     est = estimate_run(cfg, cost_model=model)
     steps = load_step_steps(cfg)
     c = TRUE[("persistent", 2)]
@@ -98,17 +145,20 @@ def test_estimate_sums_the_step_cost_over_the_load_steps():
     fixed = estimate_run(cfg, particle_steps_per_s=1e7)
     assert fixed["seconds"] == pytest.approx(sum(steps) * 3000 / 1e7)
     # no cost for a GPU arch: said, not invented
-    gpu = estimate_run(cfg.replace(backend={"arch": "cuda", "threads": 1}), cost_model=model)
+    gpu = estimate_run(cfg.replace(backend={"arch": "cuda", "threads": 1, "kernel": "auto"}),
+                       cost_model=model)
     assert math.isnan(gpu["seconds"]) and "no step cost measured for arch = 'cuda'" in gpu["message"]
 
 
 def test_small_runs_are_not_promised_the_big_run_speed():
-    """The issue's case: the estimate for N = 60 must not assume the per-disc speed of N = 9000
-    (the fixed per-step cost dominates)."""
-    small = estimate_run(config.Config().replace(system={"n": 60}))
-    big = estimate_run(config.Config().replace(system={"n": 9000}))
+    """The issue's case: the estimate for N = 60 must not assume the per-disc speed of N = 9000:
+    the fixed cost of a step weighs (measured at the start of real runs, 2026-12-17: 8.8
+    us/step at N = 100, 522 at N = 9000, README "Known limits")."""
+    small = estimate_run(config.Config().replace(system={"n": 60}), cost_model=cost.DEFAULT)
+    big = estimate_run(config.Config().replace(system={"n": 9000}), cost_model=cost.DEFAULT)
     rate = lambda e, n: e["steps"] * n / e["seconds"]  # noqa: E731
-    assert rate(small, 60) < 0.2 * rate(big, 9000)
+    assert rate(small, 60) < rate(big, 9000)
+    assert small["seconds"] >= small["steps"] * cost.DEFAULT.costs[("serial", 1)].overhead_s
 
 
 def test_calibrate_writes_a_model_the_estimate_reads(tmp_path, monkeypatch):
@@ -124,21 +174,18 @@ def test_calibrate_writes_a_model_the_estimate_reads(tmp_path, monkeypatch):
     assert est["seconds"] > 0
 
 
-def _pair(serial, persistent):
-    return cost.CostModel({("serial", 1): cost.StepCost(*serial),
-                           ("persistent", 2): cost.StepCost(*persistent)}, "synthetic")
+def test_the_shipped_default_is_the_fit_of_the_committed_rows():
+    """DEFAULT is `cost.fit` of the calibration rows in results/bench/, to its 3 digits."""
+    from pathlib import Path
 
+    from taichi_dem.tools.bench_table import read_rows
 
-def test_crossover_is_where_the_persistent_kernel_stays_no_dearer():
-    # cheaper per disc, dearer overhead: from N = gap / slope on
-    m = _pair((2e-6, 4e-8, 2e-8), (3e-5, 2e-8, 1e-8))
-    n0 = cost.crossover(m, 1.0)
-    s, p = m.costs[("serial", 1)], m.costs[("persistent", 2)]
-    assert n0 == pytest.approx((3e-5 - 2e-6) / (6e-8 - 3e-8), rel=1e-12)
-    assert p.seconds(2 * n0, 2 * n0) < s.seconds(2 * n0, 2 * n0)
-    # dearer per disc, cheaper overhead (the fit of the 2-core development machine,
-    # 2026-12-17): cheaper only for tiny N, so there is no N from which on it wins
-    m = _pair((3.27e-6, 3.88e-8, 2.06e-8), (3.20e-6, 7.04e-8, 1.02e-8))
-    assert cost.crossover(m, 1.0) == math.inf and cost.crossover(m, 2.5) == math.inf
-    # the same cost per disc and a cheaper overhead: from N = 0
-    assert cost.crossover(_pair((2e-6, 4e-8, 2e-8), (1e-6, 4e-8, 2e-8)), 1.0) == 0.0
+    path = Path(__file__).parent.parent / "results" / "bench" / "calibrate-2026-12-17.jsonl"
+    rows = [r for r in read_rows([path]) if r["what"] == "engine"]
+    assert len(rows) == 60
+    model = cost.fit(rows, "refit")
+    assert set(model.costs) == set(cost.DEFAULT.costs)
+    for key, c in cost.DEFAULT.costs.items():
+        for name in ("overhead_s", "per_disc_s", "per_pair_s"):
+            assert getattr(c, name) == pytest.approx(getattr(model.costs[key], name), rel=5e-3), \
+                (key, name)

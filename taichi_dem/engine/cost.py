@@ -10,15 +10,16 @@ neighbour-list rebuild); ``per_disc`` the kicks, drifts, gathers and the binning
 at the rates of the scenes it was fitted on: ``taichi-dem bench --calibrate`` times both bench
 scenes (the dense relaxed packing, ~2.5 listed pairs per disc, and the loose start of an
 oedometer run, ~1) at several N for every kernel and thread count and fits the three
-coefficients by least squares on the relative error (:func:`fit`). :data:`DEFAULT` is NOT such a
-fit: order-of-magnitude values set by hand from the engine benchmark's per-step times (README
-"Engine benchmark"), labelled ``uncalibrated`` wherever the estimate prints them; a calibration
-file written by ``bench --calibrate`` (:func:`default_path`) replaces it on the machine that
-wrote it (:func:`load`).
+coefficients by least squares on the relative error (:func:`fit`). :data:`DEFAULT` is such a
+fit, made on the project's development machine (2 vCPUs, named in its ``measured_on``, which the
+estimate prints); a calibration file written by ``bench --calibrate`` (:func:`default_path`)
+replaces it on the machine that wrote it (:func:`load`).
 
-``backend.kernel = "auto"`` (:func:`step_kernel`) follows the DEFAULT fit: one thread -> serial;
-two or more -> persistent from :data:`PERSISTENT_MIN_N` discs (where the fitted persistent cost on
-2 threads falls below the serial cost on 1), serial below; another arch -> parallel.
+``backend.kernel = "auto"`` (:func:`step_kernel`) follows the machine's model (the calibration
+file if there is one, else DEFAULT; :func:`auto_kernel`): on a CPU, the serial kernel unless the
+persistent kernel (on >= 2 threads) or the parallel kernel is predicted at least
+:data:`AUTO_MARGIN` times faster at a dense packing's listed pairs; another arch -> parallel.
+The kernels give bitwise the same results on the CPU, so the choice changes the speed only.
 
 No Taichi here: the protocol's run-time estimate imports this module.
 """
@@ -26,7 +27,6 @@ No Taichi here: the protocol's run-time estimate imports this module.
 from __future__ import annotations
 
 import json
-import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -91,16 +91,22 @@ class CostModel:
         return CostModel(costs, measured_on)
 
 
-# Uncalibrated order-of-magnitude values (module docstring): `taichi-dem bench --calibrate` writes
-# a fitted model for the machine it runs on.
+# `taichi-dem bench --calibrate FILE --threads 1 2 --kernel all --steps 1000 --relax 10000` on the
+# development machine, 2026-12-17 (60 rows, both scenes, N = 250 ... 64,000; nothing else running),
+# rounded to 3 digits. Its timings scatter by +-20-30 % between runs minutes apart.
 DEFAULT = CostModel({
-    ("serial", 1): StepCost(2.0e-5, 5.0e-9, 1.0e-8),
-    ("serial", 2): StepCost(2.0e-5, 5.0e-9, 1.0e-8),
-    ("parallel", 1): StepCost(1.5e-4, 5.0e-9, 1.0e-8),
-    ("parallel", 2): StepCost(2.5e-4, 3.0e-9, 6.0e-9),
-    ("persistent", 1): StepCost(2.5e-5, 5.0e-9, 1.0e-8),
-    ("persistent", 2): StepCost(3.0e-5, 3.0e-9, 6.0e-9),
-}, measured_on="uncalibrated defaults")
+    ("serial", 1): StepCost(3.27e-6, 3.88e-8, 2.06e-8),
+    ("serial", 2): StepCost(5.84e-6, 4.89e-8, 1.99e-8),
+    ("parallel", 1): StepCost(3.62e-4, 9.22e-8, 2.29e-8),
+    ("parallel", 2): StepCost(2.69e-4, 9.24e-8, 1.24e-8),
+    ("persistent", 1): StepCost(9.62e-6, 6.44e-8, 1.06e-8),
+    ("persistent", 2): StepCost(3.20e-6, 7.04e-8, 1.02e-8),
+}, measured_on="Intel(R) Xeon(R) Processor @ 2.00GHz, 2 CPUs, 2026-12-17 (the shipped fit of the "
+               "development machine; `taichi-dem bench --calibrate` fits this one)")
+
+# A kernel other than the serial one is chosen by auto only if predicted this many times faster:
+# the fit's timings scatter by +-20-30 % (above), and a smaller predicted gain is not a gain.
+AUTO_MARGIN = 1.25
 
 
 def default_path() -> Path:
@@ -152,31 +158,33 @@ def fit(rows: list[dict], measured_on: str) -> CostModel:
     return CostModel(costs, measured_on)
 
 
-def crossover(model: CostModel, pairs_per_disc: float) -> float:
-    """N from which on the persistent kernel on 2 threads is no dearer than the serial kernel on
-    1 under ``model`` (math.inf if there is no such N: a persistent kernel whose cost per disc
-    grows faster is dearer for every large N, even if it is cheaper for small ones)."""
-    s, p = model.costs[("serial", 1)], model.costs[("persistent", 2)]
-    slope = (s.per_disc_s + s.per_pair_s * pairs_per_disc) - (p.per_disc_s + p.per_pair_s * pairs_per_disc)
-    gap = p.overhead_s - s.overhead_s
-    if slope > 0:
-        return max(gap / slope, 0.0)
-    return 0.0 if slope == 0 and gap <= 0 else math.inf
+def auto_kernel(model: CostModel, threads: int, n: int,
+                pairs_per_disc: float = PAIRS_PER_DISC["dense"]) -> str:
+    """The step kernel ``auto`` runs on a CPU with ``threads`` threads for ``n`` discs under
+    ``model``: "serial" unless "persistent" (measured on >= 2 threads) or "parallel" is predicted
+    at least :data:`AUTO_MARGIN` times faster at ``pairs_per_disc`` listed pairs per disc (the
+    cheaper of the two if both are); "serial" where the serial kernel was never measured."""
+    serial = model.step_cost("serial", threads)
+    if serial is None:
+        return "serial"
+    best, t_best = "serial", serial[0].seconds(n, pairs_per_disc * n) / AUTO_MARGIN
+    for kernel in ("persistent", "parallel"):
+        found = model.step_cost(kernel, threads)
+        if found is None or (kernel == "persistent" and found[1] < 2):
+            continue
+        t = found[0].seconds(n, pairs_per_disc * n)
+        if t < t_best:
+            best, t_best = kernel, t
+    return best
 
 
-PERSISTENT_MIN_N = math.ceil(crossover(DEFAULT, PAIRS_PER_DISC["dense"]))  # discs
-
-
-def step_kernel(backend_cfg, n: int) -> str:
+def step_kernel(backend_cfg, n: int, model: CostModel | None = None) -> str:
     """The step kernel of a Simulation of n discs (config [backend]): "serial" (many steps per
     call, serial loops), "parallel" (one call per step, parallel loops) or "persistent" (many
     steps per call on a team of threads, engine/persistent.py); ``auto`` as in the module
-    docstring."""
+    docstring, under ``model`` (default :func:`load`)."""
     if backend_cfg.kernel != "auto":
         return backend_cfg.kernel
     if backend_cfg.arch != "cpu":
         return "parallel"
-    if backend_cfg.threads == 1 or n < PERSISTENT_MIN_N:
-        return "serial"
-    return "persistent"
-
+    return auto_kernel(model or load(), backend_cfg.threads, n)

@@ -57,14 +57,14 @@ def estimate_run(cfg: Config, particle_steps_per_s: float | None = None,
     needed = load_step_steps(cfg, md)
     budget = cfg.loading.max_steps
     done = [min(s, budget) for s in needed]
-    kernel, threads = cost.step_kernel(cfg.backend, n), cfg.backend.threads
+    model = cost_model or cost.load()
+    kernel, threads = cost.step_kernel(cfg.backend, n, model), cfg.backend.threads
     where = f"{kernel} kernel, {threads} CPU thread{'s' if threads > 1 else ''}"
     if particle_steps_per_s is not None:
         def wall(steps):
             return sum(steps) * n / particle_steps_per_s
         how = f"at {particle_steps_per_s:.3g} particle-steps/s"
     else:
-        model = cost_model or cost.load()
         found = model.step_cost(kernel, threads) if cfg.backend.arch == "cpu" else None
         if found is None:
             def wall(steps):
@@ -79,7 +79,7 @@ def estimate_run(cfg: Config, particle_steps_per_s: float | None = None,
             rate = sum(done) * n / wall(done) if wall(done) > 0 else math.nan
             how = (f"at ~{rate:.3g} particle-steps/s ({where}; step cost of {measured} "
                    f"thread{'s' if measured > 1 else ''} "
-                   f"{'from' if model is cost.DEFAULT else 'measured on'} {model.measured_on})")
+                   f"measured on {model.measured_on})")
     seconds, seconds_needed = wall(done), wall(needed)
     over = sum(s > budget for s in needed)
     msg = (f"estimated run: ~{sum(done):.3g} steps of dt = {md.dt:.3g} s (stability limit "
