@@ -47,6 +47,9 @@ def test_estimate_rows():
     assert r["us_per_step_measured"] > 0 and r["us_per_step_model"] > 0
     assert r["ratio_to_model"] == pytest.approx(r["us_per_step_measured"] / r["us_per_step_model"], rel=1e-9)
     assert r["pairs_per_disc"] > 0 and r["start_up_s"] > 0
+    # the median of 10 blocks of 5 steps: never above the slowest block, which the mean includes
+    assert r["us_per_step_measured"] * 5e-6 <= r["slowest_block_s"] * (1 + 1e-9)
+    assert r["us_per_step_mean"] * 50e-6 >= r["slowest_block_s"]
 
 
 def test_cells_and_render_rows():

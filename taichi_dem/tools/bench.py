@@ -39,6 +39,7 @@ from taichi_dem.tools.scenes import bench_config, relaxed_scene, start_servo
 
 SCALING_N = (2000, 4500, 9000, 18000, 36000, 72000, 144000)
 CALIBRATION_N = (250, 1000, 4000, 16000, 64000)
+BLOCKS = 10  # timed blocks of check_estimate
 
 
 def machine() -> str:
@@ -129,7 +130,9 @@ def check_estimate(n: int, threads: int, kernel: str, steps: int, arch: str = "c
     """The estimate's cost per step against a real run: the oedometer's initial state for N discs
     (:func:`~taichi_dem.protocol.initial.random_loose`) under the servo at the program's first
     pressure, ``warm`` steps (kernel compilation and first rebuilds: the start-up, reported), then
-    ``steps`` timed steps of the compaction. The ratio to the step cost model at the listed pairs
+    ``steps`` timed steps of the compaction in :data:`BLOCKS` blocks: the cost per step is the
+    median block's (a one-off cost, e.g. a kernel first compiled mid-run, shows in the mean and
+    the slowest block instead). The ratio to the step cost model at the listed pairs
     measured checks the model; the ratio to the estimate's first load step (which assumes
     ``cost.PAIRS_PER_DISC["loose"]``) checks the estimate."""
     from taichi_dem.config import Config
@@ -152,9 +155,13 @@ def check_estimate(n: int, threads: int, kernel: str, steps: int, arch: str = "c
     sim.run(warm)
     start_up = time.perf_counter() - t0
     pairs0, r0 = int(sim.nl.npairs[None]), sim.nl.rebuilds
-    t = time.perf_counter()
-    sim.run(steps)
-    per_step = (time.perf_counter() - t) / steps
+    blocks = []  # one-off costs (a kernel first compiled mid-run) land in one block
+    nb = min(BLOCKS, steps)
+    for b in range(nb):
+        t = time.perf_counter()
+        sim.run(steps * (b + 1) // nb - steps * b // nb)
+        blocks.append(time.perf_counter() - t)
+    per_step = float(np.median(blocks)) * nb / steps
     pairs = 0.5 * (pairs0 + int(sim.nl.npairs[None]))
     model = cost.load()
     found = model.step_cost(sim.kernel, threads)
@@ -162,7 +169,8 @@ def check_estimate(n: int, threads: int, kernel: str, steps: int, arch: str = "c
     at_loose = found[0].seconds(n, cost.PAIRS_PER_DISC["loose"] * n) if found else math.nan
     return {"what": "estimate", "n": n, "threads": threads, "kernel": sim.kernel, "arch": arch,
             "steps": steps, "warm_steps": warm, "start_up_s": start_up,
-            "us_per_step_measured": per_step * 1e6, "us_per_step_model": at_pairs * 1e6,
+            "us_per_step_measured": per_step * 1e6, "us_per_step_mean": sum(blocks) / steps * 1e6,
+            "slowest_block_s": max(blocks), "us_per_step_model": at_pairs * 1e6,
             "us_per_step_estimate": at_loose * 1e6, "ratio_to_model": per_step / at_pairs,
             "ratio_to_estimate": per_step / at_loose, "pairs_per_disc": pairs / n,
             "rebuilds_per_1000_steps": 1000 * (sim.nl.rebuilds - r0) / steps,
@@ -192,7 +200,8 @@ def _print(rows: list[dict], as_json: bool):
                   f"({r['pairs_per_disc']:.2f} listed pairs per disc), model "
                   f"{r['us_per_step_model']:.1f} (ratio {r['ratio_to_model']:.2f}), estimate "
                   f"{r['us_per_step_estimate']:.1f} (ratio {r['ratio_to_estimate']:.2f}); start-up "
-                  f"{r['start_up_s']:.1f} s, load {r['load_before']:.1f}/{r['load_after']:.1f}")
+                  f"{r['start_up_s']:.1f} s, mean {r['us_per_step_mean']:.1f} us/step, slowest block "
+                  f"{r['slowest_block_s']:.3f} s, load {r['load_before']:.1f}/{r['load_after']:.1f}")
         elif r["what"] == "cost":
             print(f"cost {r['kernel']} threads={r['threads']}: {r['overhead_s'] * 1e6:.2f} us/step "
                   f"+ {r['per_disc_s'] * 1e9:.2f} ns/disc + {r['per_pair_s'] * 1e9:.2f} ns/pair")
