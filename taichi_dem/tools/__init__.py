@@ -12,6 +12,7 @@
 * ``bench_sweep`` — sweep throughput against the same runs one after another.
 * ``bench_team`` — the pair loop on a persistent-thread team: one thread, split, with barriers
   (imports Taichi at import: its probe kernels are module-level).
+* ``bench_table`` — Markdown tables of saved bench rows: where each kernel wins, the estimate check.
 * ``ensemble`` — ``taichi-dem ensemble``: statistics over seeds, group differences.
 * ``ensemble_report`` — its HTML report (Figs. 2, 4, 5, 12 with error bars).
 * ``trends`` — ``ensemble --trends``: the paper's six trends, each with its interval and verdict.
