@@ -51,7 +51,11 @@ def test_load_round_trip_and_errors(tmp_path):
     model = cost.fit(synthetic_rows(), "synthetic")
     path = tmp_path / "c.json"
     path.write_text(json.dumps(model.to_json()))
-    assert cost.load(path) == model
+    assert cost.load(path) == model and model.fitted_n == (250, 16000)
+    legacy = model.to_json()
+    del legacy["fitted_n"]  # files written before the range was kept
+    path.write_text(json.dumps(legacy))
+    assert cost.load(path).fitted_n is None and cost.load(path).costs == model.costs
     path.write_text("{not json")
     with pytest.raises(ValueError, match="c.json: not JSON"):
         cost.load(path)
@@ -75,19 +79,27 @@ def _model(**costs):
 
 
 def test_auto_rule_takes_another_kernel_only_at_the_margin():
-    ppd = cost.PAIRS_PER_DISC["dense"]
+    loose, dense = cost.PAIRS_PER_DISC["loose"], cost.PAIRS_PER_DISC["dense"]
     serial = (1e-5, 4e-8, 2e-8)
-    t_serial = lambda n: cost.StepCost(*serial).seconds(n, ppd * n)  # noqa: E731
+
+    def gain(c, n):  # the smallest predicted speed-up over serial, loose or dense
+        s = cost.StepCost(*serial)
+        return min(s.seconds(n, p * n) / c.seconds(n, p * n) for p in (loose, dense))
+
     # persistent at half the serial cost per disc, a larger overhead: serial for small N, then
-    # persistent from where it is AUTO_MARGIN times faster, never before
+    # persistent from where it is AUTO_MARGIN times faster in both scenes, never before
     m = _model(serial_1=serial, serial_2=serial, persistent_2=(2e-4, 2e-8, 1e-8))
     p = m.costs[("persistent", 2)]
     picks = {n: cost.auto_kernel(m, 2, n) for n in range(100, 60001, 100)}
     first = min(n for n, k in picks.items() if k == "persistent")
     assert all(k == "serial" for n, k in picks.items() if n < first)
     assert all(k == "persistent" for n, k in picks.items() if n >= first)
-    assert p.seconds(first, ppd * first) * cost.AUTO_MARGIN <= t_serial(first)
-    assert p.seconds(first - 100, ppd * (first - 100)) * cost.AUTO_MARGIN > t_serial(first - 100)
+    assert gain(p, first) >= cost.AUTO_MARGIN > gain(p, first - 100)
+    # faster in the dense scene only (its pair loop cheaper, its discs dearer): serial
+    m = _model(serial_1=serial, serial_2=serial, persistent_2=(1e-5, 4.4e-8, 4e-9))
+    assert cost.StepCost(*serial).seconds(9000, dense * 9000) > \
+        cost.AUTO_MARGIN * m.costs[("persistent", 2)].seconds(9000, dense * 9000)
+    assert cost.auto_kernel(m, 2, 9000) == "serial"
     # one thread: never the persistent kernel, whatever its fit says
     m1 = _model(serial_1=serial, persistent_1=(0.0, 1e-9, 1e-9))
     assert cost.auto_kernel(m1, 1, 10**6) == "serial"
@@ -100,6 +112,10 @@ def test_auto_rule_takes_another_kernel_only_at_the_margin():
                parallel_2=tuple(0.3 * c for c in serial))
     assert cost.auto_kernel(m, 2, 9000) == "parallel" and cost.auto_kernel(m, 8, 9000) == "parallel"
     assert cost.auto_kernel(_model(parallel_2=(0, 1e-12, 0)), 2, 9000) == "serial"  # no serial fit
+    # not below the smallest N fitted
+    fast = cost.CostModel(m.costs, "synthetic", fitted_n=(250, 64000))
+    assert cost.auto_kernel(fast, 2, 249) == "serial" and cost.auto_kernel(fast, 2, 250) == "parallel"
+    assert cost.auto_kernel(fast, 2, 10**6) == "parallel"  # above it the linear fit holds
 
 
 def test_step_kernel_follows_the_calibration_file(tmp_path, monkeypatch):
@@ -107,13 +123,10 @@ def test_step_kernel_follows_the_calibration_file(tmp_path, monkeypatch):
     assert cost.step_kernel(config.Backend(kernel="persistent", threads=2), 10) == "persistent"
     gpu = config.Config().replace(backend={"arch": "cuda"}).backend
     assert cost.step_kernel(gpu, 10) == "parallel"
-    # the shipped fit (the 2-vCPU development machine): serial from a few hundred discs on 2
-    # threads (persistent below, where its smaller overhead is 1.25x), always on 1
+    # the shipped fit (the 2-vCPU development machine): serial at every N, on 1 or 2 threads
     monkeypatch.setenv("TAICHI_DEM_COST_FILE", str(tmp_path / "none.json"))
-    for n in (900, 9000, 144000, 10**6):
-        assert cost.step_kernel(two, n) == "serial"
-    for n in (10, 60, 900, 10**6):
-        assert cost.step_kernel(config.Config().backend, n) == "serial"
+    for n in (10, 60, 250, 900, 9000, 144000, 10**6):
+        assert cost.step_kernel(two, n) == "serial" == cost.step_kernel(config.Config().backend, n)
     # a machine whose calibration has the persistent kernel twice as fast on 2 threads
     path = tmp_path / "fast.json"
     fast = _model(serial_1=(3e-6, 4e-8, 2e-8), serial_2=(3e-6, 4e-8, 2e-8),

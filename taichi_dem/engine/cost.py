@@ -18,7 +18,8 @@ replaces it on the machine that wrote it (:func:`load`).
 ``backend.kernel = "auto"`` (:func:`step_kernel`) follows the machine's model (the calibration
 file if there is one, else DEFAULT; :func:`auto_kernel`): on a CPU, the serial kernel unless the
 persistent kernel (on >= 2 threads) or the parallel kernel is predicted at least
-:data:`AUTO_MARGIN` times faster at a dense packing's listed pairs; another arch -> parallel.
+:data:`AUTO_MARGIN` times faster at a loose and at a dense packing's listed pairs, within the N
+the model was fitted on; another arch -> parallel.
 The kernels give bitwise the same results on the CPU, so the choice changes the speed only.
 
 No Taichi here: the protocol's run-time estimate imports this module.
@@ -59,6 +60,7 @@ class CostModel:
 
     costs: dict  # (kernel, threads) -> StepCost
     measured_on: str
+    fitted_n: tuple[int, int] | None = None  # smallest and largest N of the rows fitted (discs)
 
     def step_cost(self, kernel: str, threads: int) -> tuple[StepCost, int] | None:
         """The cost of ``kernel`` on ``threads`` threads, or of the largest measured thread count
@@ -71,6 +73,7 @@ class CostModel:
 
     def to_json(self) -> dict:
         return {"measured_on": self.measured_on,
+                "fitted_n": list(self.fitted_n) if self.fitted_n else None,
                 "costs": [{"kernel": k, "threads": t, **asdict(c)}
                           for (k, t), c in sorted(self.costs.items())]}
 
@@ -81,6 +84,8 @@ class CostModel:
                      StepCost(float(c["overhead_s"]), float(c["per_disc_s"]), float(c["per_pair_s"]))
                      for c in data["costs"]}
             measured_on = str(data["measured_on"])
+            fitted = data.get("fitted_n")  # absent in files of before 2026-12-17
+            fitted_n = (int(fitted[0]), int(fitted[1])) if fitted is not None else None
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{source}: not a step cost model ({exc!r}); rewrite it with "
                              "`taichi-dem bench --calibrate`") from None
@@ -88,7 +93,7 @@ class CostModel:
             if k not in KERNELS or t < 1 or min(c.overhead_s, c.per_disc_s, c.per_pair_s) < 0:
                 raise ValueError(f"{source}: bad entry kernel = {k!r}, threads = {t}, {c}: "
                                  f"kernels {KERNELS}, threads >= 1, coefficients >= 0")
-        return CostModel(costs, measured_on)
+        return CostModel(costs, measured_on, fitted_n)
 
 
 # `taichi-dem bench --calibrate FILE --threads 1 2 --kernel all --steps 1000 --relax 10000` on the
@@ -101,8 +106,9 @@ DEFAULT = CostModel({
     ("parallel", 2): StepCost(2.69e-4, 9.24e-8, 1.24e-8),
     ("persistent", 1): StepCost(9.62e-6, 6.44e-8, 1.06e-8),
     ("persistent", 2): StepCost(3.20e-6, 7.04e-8, 1.02e-8),
-}, measured_on="Intel(R) Xeon(R) Processor @ 2.00GHz, 2 CPUs, 2026-12-17 (the shipped fit of the "
-               "development machine; `taichi-dem bench --calibrate` fits this one)")
+}, measured_on=("Intel(R) Xeon(R) Processor @ 2.00GHz, 2 CPUs, 2026-12-17 (the shipped fit of the "
+                "development machine; `taichi-dem bench --calibrate` fits this one)"),
+    fitted_n=(250, 64000))
 
 # A kernel other than the serial one is chosen by auto only if predicted this many times faster:
 # the fit's timings scatter by +-20-30 % (above), and a smaller predicted gain is not a gain.
@@ -155,26 +161,34 @@ def fit(rows: list[dict], measured_on: str) -> CostModel:
         full = np.zeros(3)
         full[keep] = np.maximum(coef, 0.0)
         costs[key] = StepCost(*(float(c) for c in full))
-    return CostModel(costs, measured_on)
+    ns = [int(r["n"]) for r in rows]
+    return CostModel(costs, measured_on, (min(ns), max(ns)))
 
 
-def auto_kernel(model: CostModel, threads: int, n: int,
-                pairs_per_disc: float = PAIRS_PER_DISC["dense"]) -> str:
+def auto_kernel(model: CostModel, threads: int, n: int) -> str:
     """The step kernel ``auto`` runs on a CPU with ``threads`` threads for ``n`` discs under
     ``model``: "serial" unless "persistent" (measured on >= 2 threads) or "parallel" is predicted
-    at least :data:`AUTO_MARGIN` times faster at ``pairs_per_disc`` listed pairs per disc (the
-    cheaper of the two if both are); "serial" where the serial kernel was never measured."""
+    at least :data:`AUTO_MARGIN` times faster at both the loose and the dense packing's listed
+    pairs (:data:`PAIRS_PER_DISC`: a run goes through both; the cheaper of the two kernels if
+    both are); "serial" below the smallest N the model was fitted on (not extrapolated there:
+    at N = 60-100 the persistent kernel on 2 threads measured 70-84 us a step at the start of a
+    real run, its fit 8-11) and where the serial kernel was never measured."""
     serial = model.step_cost("serial", threads)
-    if serial is None:
+    if serial is None or (model.fitted_n is not None and n < model.fitted_n[0]):
         return "serial"
-    best, t_best = "serial", serial[0].seconds(n, pairs_per_disc * n) / AUTO_MARGIN
+
+    def worst_gain(c: StepCost) -> float:  # the smallest predicted speed-up over serial
+        return min(serial[0].seconds(n, ppd * n) / c.seconds(n, ppd * n)
+                   for ppd in PAIRS_PER_DISC.values())
+
+    best, best_gain = "serial", AUTO_MARGIN
     for kernel in ("persistent", "parallel"):
         found = model.step_cost(kernel, threads)
         if found is None or (kernel == "persistent" and found[1] < 2):
             continue
-        t = found[0].seconds(n, pairs_per_disc * n)
-        if t < t_best:
-            best, t_best = kernel, t
+        gain = worst_gain(found[0])
+        if gain >= best_gain:
+            best, best_gain = kernel, gain
     return best
 
 
