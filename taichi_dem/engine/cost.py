@@ -171,8 +171,9 @@ def auto_kernel(model: CostModel, threads: int, n: int) -> str:
     at least :data:`AUTO_MARGIN` times faster at both the loose and the dense packing's listed
     pairs (:data:`PAIRS_PER_DISC`: a run goes through both; the cheaper of the two kernels if
     both are); "serial" below the smallest N the model was fitted on (not extrapolated there:
-    at N = 60-100 the persistent kernel on 2 threads measured 70-84 us a step at the start of a
-    real run, its fit 8-11) and where the serial kernel was never measured."""
+    at the start of real runs of N = 60 and 100 the persistent kernel on 2 threads took 38 and
+    16 us a step, its fit 8 and 11, the serial kernel on one 10 and 12) and where the serial
+    kernel was never measured."""
     serial = model.step_cost("serial", threads)
     if serial is None or (model.fitted_n is not None and n < model.fitted_n[0]):
         return "serial"
