@@ -857,24 +857,28 @@ class Simulation:
         done = 0
         inline = 0
         last = REBUILT
-        need = first
-        while True:  # one call site of the rebuild: it is compiled once
-            if need != 0:
-                last = self.nl.rebuild_fused(self.position, self.box, self.rate, slot_j, slots,
-                                             pb, capacity)
-                if last == REBUILT:
-                    inline += 1
-                    self._stop[None] = 0
-            if self._stop[None] != 0 or done >= max_steps or last != REBUILT:
-                break
+        limit = max_steps
+        if first != 0:
+            last = self.nl.rebuild_fused(self.position, self.box, self.rate, slot_j, slots, pb,
+                                         capacity)
+            if last == REBUILT:
+                inline += 1
+            else:
+                limit = 0
+        while done < limit:
             self._kick_drift_all()
             self._pair_forces_all(pb, self.dt)
             self._kick_check(pb, 0, self.n)
             self._end_of_step(pb, stop_calm)
             done += 1
-            need = 0
             if self._stop[None] == STOP_REBUILD and inline < free and done < max_steps:
-                need = 1
+                last = self.nl.rebuild_fused(self.position, self.box, self.rate, slot_j, slots,
+                                             pb, capacity)
+                if last == REBUILT:
+                    inline += 1
+                    self._stop[None] = 0
+            if self._stop[None] != 0:
+                break
         return ti.Vector([done, inline, last])
 
     @ti.kernel
