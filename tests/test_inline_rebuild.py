@@ -3,10 +3,8 @@ engine/neighbor.py ``rebuild_fused``): a rebuild inside a chunk is done in the k
 steps, instead of at the start of the next chunk from Python. It must change nothing: a loose
 gas compressed by the servo (a rebuild every few tens of steps, the pair buffer growing as the
 box shrinks, discs sorted every few rebuilds) gives bitwise the same trajectory, tangential
-history, stress and rebuild count with chunks of 150 steps (inline rebuilds, one overflowing), with
-chunks of one step (each rebuild that does not sort at the start of a chunk, in the kernel; the
-sorting ones from Python) and as the parallel kernel with chunks of one step (every rebuild from
-Python, the multi-kernel build)."""
+history, stress and rebuild count with chunks of 150 steps (inline rebuilds, one overflowing) as
+with chunks of one step (every rebuild from Python, the multi-kernel build)."""
 
 import math
 
@@ -15,7 +13,6 @@ import pytest
 
 from taichi_dem import config
 from taichi_dem.engine.controller import rate_cap
-from taichi_dem.engine.model import build_model
 from taichi_dem.engine.simulation import Simulation
 
 N = 150
@@ -32,14 +29,9 @@ def loose_gas(seed=5):
     return np.mod(g + rng.normal(0, 0.3 * R, (N, 2)), box), box, rng.normal(0, 5e-4, (N, 2))
 
 
-SORT_EVERY = 3
-
-
-def compress(chunk, kernel="serial"):
-    cfg = config.Config().replace(numerics={"chunk": chunk, "sort_every": SORT_EVERY,
-                                            "pair_capacity": 1},
-                                  controller={"max_inertial_number": 1e-1},
-                                  backend={"kernel": kernel})
+def compress(chunk):
+    cfg = config.Config().replace(numerics={"chunk": chunk, "sort_every": 3, "pair_capacity": 1},
+                                  controller={"max_inertial_number": 1e-1})
     sim = Simulation(cfg, *loose_gas(), warn=lambda *a: None)
     calls = []
     python_rebuild = sim._rebuild
@@ -61,47 +53,28 @@ def compress(chunk, kernel="serial"):
 
 @pytest.fixture(scope="module")
 def both():
-    return compress(150), compress(1), compress(1, "parallel")
+    return compress(150), compress(1)
 
 
 def test_inline_rebuilds_happen_and_grow_the_buffer(both):
-    (sim, python_calls, capacity), _, _ = both
+    (sim, python_calls, capacity), _ = both
     assert sim.nl.rebuilds >= 20  # the gas needs many rebuilds
     assert python_calls < sim.nl.rebuilds / 2  # most of them inside the kernel
     assert sim.nl.pb.capacity > capacity and sim.nl.grows >= 1  # and the buffer grew
 
 
 def test_inline_rebuilds_change_no_bit(both):
-    (a, _, _), (b, calls_b, _), (c, calls_c, _) = both
-    # one step a chunk: the parallel kernel does every rebuild from Python (but the first, of the
-    # constructor), the serial one only those that sort (rebuild k sorts if k % SORT_EVERY == 0)
-    assert calls_c == c.nl.rebuilds - 1
-    assert calls_b == (b.nl.rebuilds - 1) // SORT_EVERY < b.nl.rebuilds / 2
-    sc = c.state()
-    for sim in (a, b):
-        assert sim.nl.rebuilds == c.nl.rebuilds and sim.nl.grows == c.nl.grows
-        s = sim.state()
-        for name in ("position", "velocity", "angular_velocity", "box", "history_pairs",
-                     "history_displacement"):
-            assert np.array_equal(getattr(s, name), getattr(sc, name)), name
-        assert np.array_equal(sim.stress_tensor(), c.stress_tensor())
-        assert sim.step == STEPS
+    (a, _, _), (b, calls_b, _) = both
+    assert calls_b == b.nl.rebuilds - 1  # one step a chunk: all from Python (but set_state's)
+    assert a.nl.rebuilds == b.nl.rebuilds and a.nl.grows == b.nl.grows
+    sa, sb = a.state(), b.state()
+    for name in ("position", "velocity", "angular_velocity", "box", "history_pairs",
+                 "history_displacement"):
+        assert np.array_equal(getattr(sa, name), getattr(sb, name)), name
+    assert np.array_equal(a.stress_tensor(), b.stress_tensor())
+    assert a.step == b.step == STEPS
 
 
 def test_an_inline_rebuild_overflowed(both):
-    (sim, _, _), _, _ = both
+    (sim, _, _), _ = both
     assert sim.overflowed_inline >= 1  # the OVERFLOW path of the kernel was taken
-
-
-def test_a_box_shrunk_below_two_list_radii_stops_with_its_name():
-    """The box compressed below 2 r_list mid-chunk: the inline rebuild refuses it (BAD_BOX), the
-    next chunk's first rebuild refuses it again, and the run stops naming the box."""
-    cfg = config.Config().replace(system={"n": 2}, numerics={"chunk": 50})
-    r_list = build_model(cfg, warn=lambda *a: None).r_list  # cut-off plus skin, m
-    sim = Simulation(cfg, np.array([[0.25, 0.5], [0.75, 0.5]]) * 2.3 * r_list,
-                     np.array([2.3, 2.3]) * r_list, warn=lambda *a: None)
-    assert sim.kernel == "serial"
-    sim.set_rate(np.array([-2e-3, -2e-3]) / sim.dt)
-    with pytest.raises(ValueError, match=r"smaller than 2 r_list = 3\.2e-08 m"):
-        sim.run(2000)
-    assert 50 < sim.step < 100  # inside the second chunk

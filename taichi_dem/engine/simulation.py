@@ -441,14 +441,9 @@ class Simulation:
         """
         done = 0
         while done < steps:
-            first = 0  # the serial kernel starts its chunk with the pending rebuild
             if self._pending_rebuild:
                 self._pending_rebuild = False
-                sort = self.nl.rebuilds % self.sort_every == 0
-                if self.kernel == "serial" and not sort:
-                    first = 1  # inline: no separate rebuild kernel to compile (0.5 s, measured)
-                else:
-                    self._rebuild(sort=sort)
+                self._rebuild(sort=(self.nl.rebuilds % self.sort_every == 0))
             self._save_good()
             want = min(self.chunk, steps - done)
             if self.kernel == "persistent":
@@ -462,14 +457,12 @@ class Simulation:
                 r = nl.rebuilds % self.sort_every
                 free = 0 if r == 0 else self.sort_every - r  # rebuilds before a sorting one
                 got = self._advance_serial(nl.pb, nl.slot_j, want, int(stop_when_calm), nl.slots,
-                                           nl.pb.capacity - nl.block, free, first)
+                                           nl.pb.capacity - nl.block, free)
                 k = int(got[0])
                 nl.rebuilds += int(got[1])
                 if got[2] == OVERFLOW:  # an inline rebuild kept the old list, the new overflowed
                     nl.finish_overflowed(self.position, self.box, self.rate)
                     self._stop[None] = self._stop[None] & ~STOP_REBUILD
-                elif got[2] == BAD_BOX and k == 0:  # the first one refused the box: say which
-                    self._rebuild(sort=False)
             else:
                 k = 0
                 while k < want:
@@ -846,26 +839,16 @@ class Simulation:
     @ti.kernel
     def _advance_serial(self, pb: ti.template(), slot_j: ti.template(), max_steps: ti.i32,
                         stop_calm: ti.i32, slots: ti.i32, capacity: ti.i32,
-                        free: ti.i32, first: ti.i32) -> ti.types.vector(3, ti.i32):
+                        free: ti.i32) -> ti.types.vector(3, ti.i32):
         """Up to max_steps steps. A rebuild that falls inside the chunk and does not sort (at
-        most ``free`` of them, counting ``first``) is done here, between two steps, exactly as
-        the next chunk would start with it (the same function, so the same bits) but without
-        the return to Python; ``first``: the chunk starts with the rebuild the last one left
-        pending (no step is done if it does not complete). Returns (steps done, inline
-        rebuilds, last rebuild code: OVERFLOW means the caller completes it, BAD_BOX reports
-        the box)."""
+        most ``free`` of them) is done here, between two steps, exactly as the next chunk would
+        start with it (the same function, so the same bits) but without the return to Python.
+        Returns (steps done, inline rebuilds, last rebuild code: OVERFLOW means the caller
+        completes it)."""
         done = 0
         inline = 0
         last = REBUILT
-        limit = max_steps
-        if first != 0:
-            last = self.nl.rebuild_fused(self.position, self.box, self.rate, slot_j, slots, pb,
-                                         capacity)
-            if last == REBUILT:
-                inline += 1
-            else:
-                limit = 0
-        while done < limit:
+        while done < max_steps:
             self._kick_drift_all()
             self._pair_forces_all(pb, self.dt)
             self._kick_check(pb, 0, self.n)
