@@ -78,3 +78,19 @@ def test_inline_rebuilds_change_no_bit(both):
 def test_an_inline_rebuild_overflowed(both):
     (sim, _, _), _ = both
     assert sim.overflowed_inline >= 1  # the OVERFLOW path of the kernel was taken
+
+
+def test_a_box_shrunk_below_two_list_radii_stops_with_its_name():
+    """The box compressed below 2 r_list inside a chunk: the inline rebuild refuses it (BAD_BOX)
+    and the run stops naming the box, from the next chunk's rebuild."""
+    from taichi_dem.engine.model import build_model
+
+    cfg = config.Config().replace(system={"n": 2}, numerics={"chunk": 50})
+    r_list = build_model(cfg, warn=lambda *a: None).r_list  # cut-off plus skin, m
+    sim = Simulation(cfg, np.array([[0.25, 0.5], [0.75, 0.5]]) * 2.3 * r_list,
+                     np.array([2.3, 2.3]) * r_list, warn=lambda *a: None)
+    assert sim.kernel == "serial"
+    sim.set_rate(np.array([-2e-3, -2e-3]) / sim.dt)
+    with pytest.raises(ValueError, match=r"smaller than 2 r_list = 3\.2e-08 m"):
+        sim.run(2000)
+    assert 50 < sim.step < 100  # inside the second chunk
