@@ -16,5 +16,6 @@
 * ``ensemble`` — ``taichi-dem ensemble``: statistics over seeds, group differences.
 * ``ensemble_report`` — its HTML report (Figs. 2, 4, 5, 12 with error bars).
 * ``trends`` — ``ensemble --trends``: the paper's six trends, each with its interval and verdict.
+* ``markdown`` — the one Markdown table form of ``ensemble``, ``trends`` and ``bench_table``.
 * ``readme_results`` — the README's result blocks rewritten (or checked) from ``results/``.
 """

@@ -15,6 +15,8 @@ import argparse
 import json
 import sys
 
+from taichi_dem.tools.markdown import table as markdown_table
+
 ORDER = ("serial", "persistent", "parallel")
 
 
@@ -40,7 +42,7 @@ def engine_table(rows: list[dict], scene: str) -> str:
     cell = {(r["n"], r["threads"], r["kernel"]): r["particle_steps_per_s"] for r in rows}
     head = ["N", "listed pairs / disc"] + [f"{k}, {t}" for t, k in cols] + \
            [f"fastest on {t} (x serial on 1)" for t in threads]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = []
     for n in sorted({r["n"] for r in rows}):
         ppd = next(r["pairs_listed"] / n for r in rows if r["n"] == n)
         out = [f"{n:,}", f"{ppd:.2f}"]
@@ -50,8 +52,8 @@ def engine_table(rows: list[dict], scene: str) -> str:
             mine = {k: v for (m, th, k), v in cell.items() if m == n and th == t}
             best = max(mine, key=mine.get)
             out.append(f"{best} ({mine[best] / base:.2f})" if base else best)
-        lines.append("| " + " | ".join(out) + " |")
-    return "\n".join(lines)
+        lines.append(out)
+    return markdown_table(head, lines)
 
 
 def estimate_table(rows: list[dict]) -> str:
@@ -60,14 +62,14 @@ def estimate_table(rows: list[dict]) -> str:
                   key=lambda r: (r["n"], r["threads"], ORDER.index(r["kernel"])))
     head = ["N", "kernel, threads", "listed pairs / disc", "measured (us/step)",
             "model (us/step)", "measured / model", "measured / estimate", "start-up (s)"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = []
     for r in rows:
-        lines.append("| " + " | ".join([
+        lines.append([
             f"{r['n']:,}", f"{r['kernel']}, {r['threads']}", f"{r['pairs_per_disc']:.2f}",
             f"{r['us_per_step_measured']:.1f}", f"{r['us_per_step_model']:.1f}",
             f"{r['ratio_to_model']:.2f}", f"{r['ratio_to_estimate']:.2f}",
-            f"{r['start_up_s']:.1f}"]) + " |")
-    return "\n".join(lines)
+            f"{r['start_up_s']:.1f}"])
+    return markdown_table(head, lines)
 
 
 def tables(rows: list[dict]) -> str:
@@ -80,7 +82,7 @@ def tables(rows: list[dict]) -> str:
         out.append("estimate against the start of real runs\n\n" + estimate_table(rows))
     if not out:
         raise ValueError("no engine or estimate rows in the files")
-    return "\n\n".join(out) + "\n"
+    return "\n".join(out)  # each table ends in a newline
 
 
 def main(argv: list[str] | None = None) -> int:

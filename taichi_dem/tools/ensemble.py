@@ -46,6 +46,7 @@ from taichi_dem.analysis.results import LoadStepCells
 from taichi_dem.analysis.stats import order_distribution
 from taichi_dem.protocol.resume import SAFE_SECTIONS
 from taichi_dem.storage.attrs import flatten
+from taichi_dem.tools.markdown import table as markdown_table
 from taichi_dem.tools.sweep import config_keys, labels, run_name
 
 CONFIDENCE = 0.95
@@ -332,8 +333,7 @@ def _cell(s: Stat, runs: int) -> str:
 
 def _render(head: list[str], rows: list[list[str]], markdown: bool) -> str:
     if markdown:
-        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+        return markdown_table(head, rows)
     widths = [max(len(h), *(len(r[j]) for r in rows)) if rows else len(h) for j, h in enumerate(head)]
     lines = ["  ".join(h.rjust(w) for h, w in zip(head, widths))]
     return "\n".join(lines + ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]) + "\n"

@@ -42,6 +42,7 @@ import numpy as np
 
 from taichi_dem.tools.ensemble import (QUANTITIES, Group, RunData, Stat, compared, describe,
                                        group_stats, welch)
+from taichi_dem.tools.markdown import table as markdown_table
 
 R2_STRAIGHT = 0.98
 FRICTION_SMALL = 0.1
@@ -160,5 +161,4 @@ def trend_rows(groups: list[Group]) -> list[list[str]]:
 def trends_markdown(groups: list[Group]) -> str:
     """The trend rows as one Markdown table (deterministic)."""
     head = ["trend", "runs", "measured", "value ± 95 % CI", "verdict"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in trend_rows(groups)]) + "\n"
+    return markdown_table(head, trend_rows(groups))
