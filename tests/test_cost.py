@@ -4,6 +4,7 @@ estimate built on it (protocol/estimate.py)."""
 import argparse
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from taichi_dem import config
 from taichi_dem.engine import cost
 from taichi_dem.protocol.estimate import estimate_run, load_step_steps
 from taichi_dem.tools import bench
+from taichi_dem.tools.bench_table import read_rows
 
 TRUE = {("serial", 1): cost.StepCost(3e-5, 4e-9, 9e-9),
         ("persistent", 2): cost.StepCost(6e-5, 2e-9, 5e-9)}
@@ -189,10 +191,6 @@ def test_calibrate_writes_a_model_the_estimate_reads(tmp_path, monkeypatch):
 
 def test_the_shipped_default_is_the_fit_of_the_committed_rows():
     """DEFAULT is `cost.fit` of the calibration rows in results/bench/, to its 3 digits."""
-    from pathlib import Path
-
-    from taichi_dem.tools.bench_table import read_rows
-
     path = Path(__file__).parent.parent / "results" / "bench" / "calibrate-2026-12-17.jsonl"
     rows = [r for r in read_rows([path]) if r["what"] == "engine"]
     assert len(rows) == 60

@@ -13,6 +13,7 @@ import pytest
 
 from taichi_dem import config
 from taichi_dem.engine.controller import rate_cap
+from taichi_dem.engine.model import build_model
 from taichi_dem.engine.simulation import Simulation
 
 N = 150
@@ -83,8 +84,6 @@ def test_an_inline_rebuild_overflowed(both):
 def test_a_box_shrunk_below_two_list_radii_stops_with_its_name():
     """The box compressed below 2 r_list inside a chunk: the inline rebuild refuses it (BAD_BOX)
     and the run stops naming the box, from the next chunk's rebuild."""
-    from taichi_dem.engine.model import build_model
-
     cfg = config.Config().replace(system={"n": 2}, numerics={"chunk": 50})
     r_list = build_model(cfg, warn=lambda *a: None).r_list  # cut-off plus skin, m
     sim = Simulation(cfg, np.array([[0.25, 0.5], [0.75, 0.5]]) * 2.3 * r_list,
