@@ -5,6 +5,7 @@ mode is tests/test_bench_lammps.py (it needs lmp); --calibrate is tests/test_cos
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -37,6 +38,9 @@ def test_engine_rows_for_every_kernel_and_thread_count():
         assert 0.3 < r["packing_fraction"] < 0.95 and 2.0 < r["mean_contacts"] < 6.5
         assert r["pairs_listed"] >= r["mean_contacts"] * 150 / 2  # every contact is listed
         assert r["dt_s"] > 0 and r["rebuilds_per_1000_steps"] >= 0
+        # what was measured, and when: the checkout's commit (None for an installed copy)
+        assert re.fullmatch(r"\d{4}-\d\d-\d\d \d\d:\d\d UTC", r["date"])
+        assert r["commit"] is None or re.fullmatch(r"[0-9a-f]{7,40}(\+dirty)?", r["commit"])
 
 
 def test_estimate_rows():

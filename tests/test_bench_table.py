@@ -50,3 +50,61 @@ def test_estimate_table_and_errors(tmp_path):
     empty = _write(tmp_path / "empty.jsonl", [{"what": "cells"}])
     assert bench_table.main([str(empty)]) == 2
     assert bench_table.main([str(tmp_path / "e.jsonl")]) == 0
+
+
+def _lammps(ranks, rate, diff=3e-7, p=(1.0e-3, 1.0e-3 * (1 + 2e-8))):
+    return {"what": "lammps", "n": 9000, "ranks": ranks, "particle_steps_per_s": rate,
+            "force_diff_max": diff, "pressure_lammps": p[0], "pressure_taichi_dem": p[1]}
+
+
+def test_lammps_table_one_line_per_invocation(tmp_path):
+    def run(commit, scale):
+        rows = [_engine(9000, 1, "serial", 24e6 * scale), _engine(9000, 1, "persistent", 20e6 * scale),
+                _engine(9000, 2, "serial", 23e6 * scale), _engine(9000, 2, "persistent", 33e6 * scale),
+                _lammps(1, 6e6), _lammps(2, 12e6, diff=4e-7)]
+        for r in rows:
+            r["commit"], r["machine"] = commit, "AMD EPYC, 2 CPUs"
+        return rows
+    one = _write(tmp_path / "a.jsonl", run("abc1234", 1.0) + run("def5678", 0.5))
+    two = _write(tmp_path / "b.jsonl", run("0123abc", 1.0)[:-1])  # no 2-rank LAMMPS row
+    text = bench_table.tables(bench_table.read_rows([one, two]), "lammps")
+    lines = [line for line in text.splitlines() if line.startswith("| a.jsonl") or line.startswith("| b.jsonl")]
+    assert len(lines) == 3  # two invocations in a.jsonl (engine rows after LAMMPS rows), one in b
+    assert lines[0] == ("| a.jsonl, abc1234 | AMD EPYC, 2 CPUs | 9,000 | 24.00 M (serial) | 6.00 M | 4.0 "
+                        "| 33.00 M (persistent) | 12.00 M | 2.8 | 1.38 | 4.0e-07 | 2.0e-08 |")
+    assert "| 12.00 M (serial) | 6.00 M | 2.0 | 16.50 M (persistent) | 12.00 M | 1.4 |" in lines[1]
+    assert "| 33.00 M (persistent) |  |  | 1.38 | 3.0e-07 |" in lines[2]  # unmeasured: empty cells
+    assert "engine, dense" not in text  # --table lammps: the repeated engine rows are not tabled
+    assert "engine, dense" in bench_table.tables(bench_table.read_rows([one]))
+    with pytest.raises(ValueError, match="table kind 'gpu'"):
+        bench_table.tables([], "gpu")
+    assert bench_table.main(["--table", "estimate", str(one)]) == 2  # none of that kind
+
+
+def test_rows_name_the_commit_they_measured(tmp_path):
+    import shutil
+    import subprocess
+
+    from taichi_dem.tools.bench import source_version
+
+    if shutil.which("git") is None:
+        pytest.skip("git not installed")
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    code = repo / "bench.py"
+    code.write_text("x = 1\n")
+
+    def git(*args):
+        return subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True,
+                              check=True).stdout.strip()
+    git("init", "-q")
+    git("add", "bench.py")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "one")
+    head = git("rev-parse", "--short", "HEAD")
+    assert source_version(str(code)) == head
+    code.write_text("x = 2\n")  # the measured code is not the commit: say so
+    assert source_version(str(code)) == head + "+dirty"
+    other = repo / "copy.py"  # an untracked file (e.g. an installed copy): no commit to name
+    other.write_text("x = 1\n")
+    assert source_version(str(other)) is None
+    assert source_version(str(tmp_path / "elsewhere" / "bench.py")) is None  # no checkout

@@ -6,7 +6,8 @@ history) into a fresh Simulation for one (threads, kernel) setting and times ``s
 (best of ``repeat``) after a warm-up of ``steps`` steps that also triggers every kernel
 compilation. The compile time is the wall time of the first call (JIT; Taichi's offline cache
 makes later runs faster). Every row is one JSON object with what is needed to compare runs on
-other machines or days (CPU model, load average before and after).
+other machines or days (CPU model, load average before and after, the date and the commit of
+the code measured: :func:`source_version`).
 
 * ``--kernel all``: serial, parallel and persistent rows for every thread count.
 * ``--scaling``: N = 2000 ... 144,000 (:data:`SCALING_N`), with the steps scaled to ~constant
@@ -26,6 +27,7 @@ import json
 import math
 import os
 import platform
+import subprocess
 import sys
 import time
 
@@ -51,6 +53,25 @@ def machine() -> str:
     except (OSError, StopIteration):
         pass
     return f"{model}, {len(os.sched_getaffinity(0))} CPUs"
+
+
+def source_version(where: str | None = None) -> str | None:
+    """The git commit ("abc1234"; "abc1234+dirty" when tracked files differ from it) of the
+    checkout that holds ``where`` (default: this module's file), or None when that file is not
+    tracked by git (an installed copy) or git is missing."""
+    where = where or os.path.abspath(__file__)
+    folder = os.path.dirname(where)
+
+    def git(*args):
+        return subprocess.run(["git", "-C", folder, *args], capture_output=True, text=True,
+                              timeout=30, check=True).stdout.strip()
+    try:
+        git("ls-files", "--error-unmatch", os.path.basename(where))
+        commit = git("rev-parse", "--short", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("+dirty" if dirty else "")
 
 
 def scaled_steps(n: int, steps: int, relax: int) -> tuple[int, int]:
@@ -222,8 +243,10 @@ def bench_command(args) -> int:
     kernels = cost.KERNELS if args.kernel == "all" else (args.kernel,)
     sizes = SCALING_N if args.scaling else args.n
 
+    stamp = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": source_version()}
+
     def emit(rows):
-        _print(rows, args.json)
+        _print([{**r, **{k: v for k, v in stamp.items() if k not in r}} for r in rows], args.json)
         sys.stdout.flush()
 
     if args.calibrate is not None:

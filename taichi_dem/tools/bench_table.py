@@ -6,31 +6,40 @@ Lines that are not JSON objects (Taichi's banner on stdout) are skipped. Engine 
 table per scene: a row per N, a column per (threads, kernel) in M particle-steps/s, and the
 fastest kernel on each thread count with its speed over the serial kernel on one thread (where
 each kernel wins). Estimate rows (``bench --what estimate``) give the measured cost per step of
-the start of a real run against the step cost model and the run-time estimate.
+the start of a real run against the step cost model and the run-time estimate. LAMMPS rows
+(``bench --what lammps``) give one line per bench invocation: our fastest kernel on each thread
+count beside LAMMPS on as many MPI ranks, and how far the two codes' forces on the same state
+are apart. ``--table`` picks one kind (engine rows saved with LAMMPS rows repeat an N per
+invocation, so their engine table would keep only the last).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from taichi_dem.tools.markdown import table as markdown_table
 
 ORDER = ("serial", "persistent", "parallel")
+KINDS = ("engine", "estimate", "lammps")
 
 
 def read_rows(paths) -> list[dict]:
-    """The JSON objects of the files at ``paths``, one per line; other lines skipped."""
+    """The JSON objects of the files at ``paths``, one per line, in order, each with the file's
+    name under "source"; other lines skipped."""
     rows = []
     for path in paths:
         with open(path, encoding="utf-8") as f:
             for number, line in enumerate(f, 1):
                 if line.startswith("{"):
                     try:
-                        rows.append(json.loads(line))
+                        row = json.loads(line)
                     except json.JSONDecodeError as exc:
                         raise ValueError(f"{path}:{number}: not a JSON row ({exc})") from None
+                    row.setdefault("source", os.path.basename(path))
+                    rows.append(row)
     return rows
 
 
@@ -72,16 +81,78 @@ def estimate_table(rows: list[dict]) -> str:
     return markdown_table(head, lines)
 
 
-def tables(rows: list[dict]) -> str:
-    """Every table the rows hold, each under a heading line."""
+def invocations(rows: list[dict]) -> list[list[dict]]:
+    """The rows split into bench invocations: ``bench --what lammps`` writes its engine rows,
+    then its LAMMPS rows, so a new invocation starts at an engine row after a LAMMPS row (or
+    at a new file)."""
+    groups: list[list[dict]] = []
+    for r in rows:
+        if r.get("what") not in ("engine", "lammps"):
+            continue
+        last = groups[-1][-1] if groups else None
+        if (last is None or r["source"] != last["source"]
+                or (r["what"] == "engine" and last["what"] == "lammps")):
+            groups.append([])
+        groups[-1].append(r)
+    return [g for g in groups if any(r["what"] == "lammps" for r in g)]
+
+
+def lammps_table(rows: list[dict]) -> str:
+    """Markdown: one line per bench invocation with LAMMPS rows: our fastest kernel on t
+    threads and LAMMPS on t ranks (particle-steps/s), their ratio, ours on t threads over ours
+    on the fewest, the largest per-disc force difference (in F0) and the relative difference of
+    the pressures of the same state."""
+    groups = invocations(rows)
+    counts = sorted({r["ranks"] for g in groups for r in g if r["what"] == "lammps"})
+    head = ["file, commit", "machine", "N"]
+    for t in counts:
+        head += [f"ours, {t} (fastest kernel)", f"LAMMPS, {t}", f"ours / LAMMPS, {t}"]
+    head += [f"ours, {t} / ours, {counts[0]}" for t in counts[1:]]
+    head += ["force difference max (F0)", "pressure difference (relative)"]
+    lines = []
+    for g in groups:
+        lmp = {r["ranks"]: r for r in g if r["what"] == "lammps"}
+        first = next(iter(lmp.values()))
+        ours = [r for r in g if r["what"] == "engine" and r["n"] == first["n"]]
+        machine = next((r.get("machine", "") for r in ours), "")
+        out = [f"{first['source']}, {first.get('commit') or '–'}", machine, f"{first['n']:,}"]
+        fastest = {}
+        for t in counts:
+            mine = [r for r in ours if r["threads"] == t]
+            best = max(mine, key=lambda r: r["particle_steps_per_s"]) if mine else None
+            if best:
+                fastest[t] = best["particle_steps_per_s"]
+            theirs = lmp.get(t)
+            out.append(f"{best['particle_steps_per_s'] / 1e6:.2f} M ({best['kernel']})" if best else "")
+            out.append(f"{theirs['particle_steps_per_s'] / 1e6:.2f} M" if theirs else "")
+            out.append(f"{best['particle_steps_per_s'] / theirs['particle_steps_per_s']:.1f}"
+                       if best and theirs else "")
+        out += [f"{fastest[t] / fastest[counts[0]]:.2f}" if t in fastest and counts[0] in fastest
+                else "" for t in counts[1:]]
+        p_l, p_t = first["pressure_lammps"], first["pressure_taichi_dem"]
+        out += [f"{max(r['force_diff_max'] for r in lmp.values()):.1e}",
+                f"{abs(p_t - p_l) / abs(p_l):.1e}"]
+        lines.append(out)
+    return markdown_table(head, lines)
+
+
+def tables(rows: list[dict], kind: str | None = None) -> str:
+    """Every table the rows hold (or those of ``kind``: engine, estimate, lammps), each under a
+    heading line."""
+    if kind is not None and kind not in KINDS:
+        raise ValueError(f"table kind {kind!r}: allowed {KINDS}")
     out = []
-    for scene in sorted({r["scene"] for r in rows if r.get("what") == "engine"}):
-        out.append(f"engine, {scene} scene (particle-steps/s; columns: kernel, threads)\n\n"
-                   + engine_table(rows, scene))
-    if any(r.get("what") == "estimate" for r in rows):
+    if kind in (None, "engine"):
+        for scene in sorted({r["scene"] for r in rows if r.get("what") == "engine"}):
+            out.append(f"engine, {scene} scene (particle-steps/s; columns: kernel, threads)\n\n"
+                       + engine_table(rows, scene))
+    if kind in (None, "estimate") and any(r.get("what") == "estimate" for r in rows):
         out.append("estimate against the start of real runs\n\n" + estimate_table(rows))
+    if kind in (None, "lammps") and any(r.get("what") == "lammps" for r in rows):
+        out.append("side by side with LAMMPS (particle-steps/s; t = our threads = LAMMPS's MPI "
+                   "ranks)\n\n" + lammps_table(rows))
     if not out:
-        raise ValueError("no engine or estimate rows in the files")
+        raise ValueError(f"no {kind or 'engine, estimate or lammps'} rows in the files")
     return "\n".join(out)  # each table ends in a newline
 
 
@@ -89,9 +160,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m taichi_dem.tools.bench_table",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("files", nargs="+", help="saved `taichi-dem bench --json` output")
+    ap.add_argument("--table", choices=KINDS, help="only the tables of this kind of row")
     args = ap.parse_args(argv)
     try:
-        sys.stdout.write(tables(read_rows(args.files)))
+        sys.stdout.write(tables(read_rows(args.files), args.table))
     except (OSError, ValueError) as exc:
         print(f"bench_table: {exc}", file=sys.stderr)
         return 2
