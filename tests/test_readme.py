@@ -19,15 +19,17 @@ def test_python_api_example_runs(tmp_path, monkeypatch, capsys):
 
 
 def test_readme_result_tables_are_what_the_ensemble_prints_from_the_committed_data():
-    """Every '<!-- taichi-dem ensemble ARGS -->' block of the README equals the command's output
-    on the committed results (results/*/manifest.json and sweep.csv), byte for byte."""
+    """Every '<!-- taichi-dem ensemble|bench-table ARGS -->' block of the README equals the
+    command's output on the committed results (results/*/manifest.json and sweep.csv, the
+    benchmark rows of results/bench), byte for byte."""
     from taichi_dem.tools import readme_results
 
     text = (ROOT / "README.md").read_text(encoding="utf-8")
     found = readme_results.blocks(text)
-    assert any("results/paper_ensemble" in args for args, _ in found)
-    for args, body in found:
-        assert body == readme_results.render(args, ROOT), f"README block 'taichi-dem ensemble {args}'"
+    assert any(c.startswith("ensemble results/paper_ensemble") for c, _ in found)
+    assert any(c.startswith("bench-table results/bench/") for c, _ in found)
+    for command, body in found:
+        assert body == readme_results.render(command, ROOT), f"README block 'taichi-dem {command}'"
 
 
 def test_readme_results_tool_rewrites_stale_blocks_and_check_reports_them(tmp_path):
@@ -49,4 +51,12 @@ def test_readme_results_tool_rewrites_stale_blocks_and_check_reports_them(tmp_pa
     assert readme_results.main([str(readme)]) == 0
     text = readme.read_text()
     assert "old numbers" not in text and "| 1 | 0.02 | 2 | 1.1 ± 1.3 |" in text and text.endswith("<!-- end -->\ntail\n")
+    assert readme_results.main(["--check", str(readme)]) == 0
+    rows = tmp_path / "bench.jsonl"
+    rows.write_text('{"what": "engine", "scene": "dense", "n": 100, "threads": 1, "kernel": "serial", '
+                    '"particle_steps_per_s": 2e6, "pairs_listed": 250}\n')
+    readme.write_text("<!-- taichi-dem bench-table bench.jsonl --table engine -->\n<!-- end -->\n")
+    assert readme_results.main(["--check", str(readme)]) == 1
+    assert readme_results.main([str(readme)]) == 0
+    assert "| 100 | 2.50 | 2.00 M | serial (1.00) |" in readme.read_text()
     assert readme_results.main(["--check", str(readme)]) == 0

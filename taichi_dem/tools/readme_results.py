@@ -2,14 +2,17 @@
 taichi_dem.tools.readme_results [--check] [README.md]``).
 
 A block of the README between ``<!-- taichi-dem ensemble ARGS -->`` and ``<!-- end -->`` is the
-output of ``taichi-dem ensemble ARGS`` (paths relative to the README's folder). Without
-``--check`` every block is rewritten from the data; with it nothing is written and the exit
-status is 1 when a block differs from what the command prints now (tests/test_readme.py runs
-it), so no number of those tables is typed by hand.
+output of ``taichi-dem ensemble ARGS``; one between ``<!-- taichi-dem bench-table ARGS -->`` and
+``<!-- end -->`` that of ``python -m taichi_dem.tools.bench_table ARGS`` (the tables of saved
+benchmark rows); paths relative to the README's folder. Without ``--check`` every block is
+rewritten from the data; with it nothing is written and the exit status is 1 when a block differs
+from what the command prints now (tests/test_readme.py runs it), so no number of those tables is
+typed by hand.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import shlex
@@ -18,26 +21,36 @@ from pathlib import Path
 
 from taichi_dem.storage.durable import atomic_write_bytes
 
-BLOCK = re.compile(r"(<!-- taichi-dem ensemble (?P<args>[^>]*?) -->\n)(?P<body>.*?)(<!-- end -->)", re.S)
+BLOCK = re.compile(r"(?P<head><!-- taichi-dem (?P<command>(?:ensemble|bench-table) [^>]*?) -->\n)"
+                   r"(?P<body>.*?)(?P<end><!-- end -->)", re.S)
 
 
 def blocks(text: str) -> list[tuple[str, str]]:
-    """(arguments, body) of every result block of ``text``."""
-    return [(m["args"], m["body"]) for m in BLOCK.finditer(text)]
+    """(command, body) of every result block of ``text``; command is "ensemble ARGS" or
+    "bench-table ARGS"."""
+    return [(m["command"], m["body"]) for m in BLOCK.finditer(text)]
 
 
-def render(args: str, root: Path) -> str:
-    """The output of ``taichi-dem ensemble ARGS`` run in ``root``."""
+def render(command: str, root: Path) -> str:
+    """The output of the block's command (module docstring) run in ``root``."""
     from taichi_dem.cli import _parser
+    from taichi_dem.tools import bench_table
     from taichi_dem.tools.ensemble import ensemble_text
 
-    ns = _parser().parse_args(["ensemble", *shlex.split(args)])
-    if ns.out:
-        raise ValueError(f"README block 'taichi-dem ensemble {args}': --out writes a file; "
-                         "a README block holds printed tables only")
+    tool, *args = shlex.split(command)
     here = os.getcwd()
     os.chdir(root)
     try:
+        if tool == "bench-table":
+            ap = argparse.ArgumentParser(prog="bench-table", add_help=False)
+            ap.add_argument("files", nargs="+")
+            ap.add_argument("--table", choices=bench_table.KINDS)
+            ns = ap.parse_args(args)
+            return bench_table.tables(bench_table.read_rows(ns.files), ns.table)
+        ns = _parser().parse_args(["ensemble", *args])
+        if ns.out:
+            raise ValueError(f"README block 'taichi-dem {command}': --out writes a file; "
+                             "a README block holds printed tables only")
         return ensemble_text(ns)
     finally:
         os.chdir(here)
@@ -50,10 +63,10 @@ def update(readme: Path, check: bool) -> list[str]:
     stale = []
 
     def fresh(m: re.Match) -> str:
-        body = render(m["args"], readme.parent)
+        body = render(m["command"], readme.parent)
         if body != m["body"]:
-            stale.append(m["args"])
-        return m.group(1) + body + m.group(4)
+            stale.append(m["command"])
+        return m["head"] + body + m["end"]
 
     new = BLOCK.sub(fresh, text)
     if not check and new != text:
@@ -67,11 +80,11 @@ def main(argv: list[str] | None = None) -> int:
     paths = [a for a in argv if a != "--check"] or ["README.md"]
     readme = Path(paths[0])
     if not BLOCK.search(readme.read_text(encoding="utf-8")):
-        print(f"{readme}: no '<!-- taichi-dem ensemble ARGS -->' block", file=sys.stderr)
+        print(f"{readme}: no '<!-- taichi-dem ensemble|bench-table ARGS -->' block", file=sys.stderr)
         return 1
     stale = update(readme, check)
-    for args in stale:
-        print(f"{readme}: the block of 'taichi-dem ensemble {args}' "
+    for command in stale:
+        print(f"{readme}: the block of 'taichi-dem {command}' "
               + ("differs from the data" if check else "was rewritten"), file=sys.stderr)
     return 1 if check and stale else 0
 
