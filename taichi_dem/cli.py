@@ -72,10 +72,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="fit the step cost model of the run-time estimate on both scenes and "
                    "write it to FILE (default $TAICHI_DEM_COST_FILE or "
                    "~/.cache/taichi-dem/step_cost.json)")
-    b.add_argument("--what", choices=["engine", "cells", "render", "lammps", "estimate", "all"],
+    b.add_argument("--what", choices=["engine", "cells", "render", "lammps", "estimate", "phases",
+                                      "all"],
                    default="engine", help="lammps: the same scene in LAMMPS (lmp on the PATH), "
                    "--threads = MPI ranks; estimate: the run-time estimate against the first "
-                   "load step run for --steps steps")
+                   "load step run for --steps steps; phases: where the persistent kernel's step "
+                   "goes, per thread and phase (CPU)")
 
     s = sub.add_parser("summary", help="per-load-step table of a run file")
     s.add_argument("run_file")

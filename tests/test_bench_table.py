@@ -108,3 +108,17 @@ def test_rows_name_the_commit_they_measured(tmp_path):
     other.write_text("x = 1\n")
     assert source_version(str(other)) is None
     assert source_version(str(tmp_path / "elsewhere" / "bench.py")) is None  # no checkout
+
+
+def test_phases_table(tmp_path):
+    from taichi_dem.engine.phase_clock import PHASES
+
+    def row(threads, member, pairs):
+        r = {"what": "phases", "n": 9000, "threads": threads, "member": member,
+             "us_per_step_team": 300.0, "us_per_step_wall": 330.0}
+        return {**r, **{p + "_us": 1.0 for p in PHASES}, "pairs_us": pairs}
+    path = _write(tmp_path / "p.jsonl", [row(2, 1, 199.6), row(2, 0, 189.3), row(1, 0, 234.3)])
+    text = bench_table.tables(bench_table.read_rows([path]), "phases")
+    lines = [line for line in text.splitlines() if line.startswith("| 9,000")]
+    assert [line.split(" | ")[1:3] for line in lines] == [["1", "0"], ["2", "0"], ["2", "1"]]
+    assert lines[0] == "| 9,000 | 1 | 0 | 1.0 | 1.0 | 234.3 | 1.0 | 1.0 | 1.0 | 1.0 | 1.0 | 300.0 | 330.0 |"

@@ -38,13 +38,15 @@ class ArchUnavailable(ValueError):
     """backend.arch names a device this machine does not have."""
 
 
-def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: bool = False) -> None:
+def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: bool = False,
+         offline_cache: bool = True) -> None:
     """Initialise Taichi: arch "cpu" | "cuda" | "vulkan" | "gpu" (any GPU backend), CPU thread
-    count, f64 | f32. Raises :class:`ArchUnavailable` (and leaves Taichi uninitialised) when
+    count, f64 | f32; ``offline_cache`` off for kernels that must not be cached
+    (``phase_clock.py``). Raises :class:`ArchUnavailable` (and leaves Taichi uninitialised) when
     Taichi would run a GPU arch on the CPU because the device or driver is missing."""
     global _current
     mode = compile_mode()
-    key = (arch, threads, precision, debug, mode)
+    key = (arch, threads, precision, debug, mode) + (() if offline_cache else ("uncached",))
     if _current == key:
         return
     archs = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan, "gpu": ti.gpu}
@@ -54,7 +56,7 @@ def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: 
         raise ValueError(f"precision = {precision!r}: allowed 'f64' or 'f32'")
     fp = ti.f64 if precision == "f64" else ti.f32
     kwargs = dict(arch=archs[arch], default_fp=fp, default_ip=ti.i32, debug=debug,
-                  log_level=ti.WARN, offline_cache=True, **COMPILE_MODES[mode])
+                  log_level=ti.WARN, offline_cache=offline_cache, **COMPILE_MODES[mode])
     if arch == "cpu":
         kwargs["cpu_max_num_threads"] = threads
     # numpy's BLAS (OpenBLAS: pthreads that spin after each call) and any OpenMP pool run on one

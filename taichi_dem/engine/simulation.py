@@ -107,7 +107,7 @@ class Simulation:
     """
 
     def __init__(self, cfg: Config, position, box, velocity=None, angular_velocity=None,
-                 model: Model | None = None, *, warn=warn_stderr):
+                 model: Model | None = None, *, warn=warn_stderr, phase_clock=None):
         if backend.current() is None:
             raise RuntimeError("Taichi is not initialised: call taichi_dem.engine.backend.init(...) first")
         backend.keep_alive(self)
@@ -128,6 +128,13 @@ class Simulation:
             elif why := persistent.unpinned(cfg.backend.threads):
                 warn(f"warning: the persistent kernel's threads run unpinned (slower, the same "
                      f"results): {why}")
+        # engine/phase_clock.py (bench --what phases): stamps compiled into the persistent kernel
+        self._clock = phase_clock
+        self._clocked = phase_clock is not None  # compile time (Taichi scope has no "is")
+        if phase_clock is not None and (self.kernel != "persistent" or phase_clock.steps < cfg.numerics.chunk):
+            raise ValueError(f"a phase clock times the persistent kernel (this Simulation runs the "
+                             f"{self.kernel} kernel) for up to {phase_clock.steps} steps a call "
+                             f"(numerics.chunk = {cfg.numerics.chunk})")
         self.serial = self.kernel != "parallel"  # compile time: the other loops run serially
         self.fp = ti.f64 if cfg.numerics.precision == "f64" else ti.f32
         fp = self.fp
@@ -451,10 +458,13 @@ class Simulation:
             want = min(self.chunk, steps - done)
             if self.kernel == "persistent":
                 self._keep_chunk_start(self.nl.pb)
-                k = self._advance_persistent(self.nl.pb, want, int(stop_when_calm))
+                k = self._advance_persistent(self.nl.pb, want, int(stop_when_calm),
+                                             self._clock.base if self._clock else 0)
                 if self.team.aborted():
                     self._leave_team()
                     continue
+                if self._clock is not None:
+                    self._clock.collect(k)
             elif self.kernel == "serial":
                 nl = self.nl
                 r = nl.rebuilds % self.sort_every
@@ -868,11 +878,14 @@ class Simulation:
         return ti.Vector([done, inline, last])
 
     @ti.kernel
-    def _advance_persistent(self, pb: ti.template(), max_steps: ti.i32, stop_calm: ti.i32) -> ti.i32:
+    def _advance_persistent(self, pb: ti.template(), max_steps: ti.i32, stop_calm: ti.i32,
+                            clock: ti.i64) -> ti.i32:
         """The serial kernel's steps on a team of threads (``engine/persistent.py``): member t
         kicks, drifts and gathers its slice of the discs and computes its slice of the pair
         blocks; the team's barrier separates the phases; member 0 updates the box and does the
-        end of step. Same expressions and sums as the serial kernel: the same bits."""
+        end of step. Same expressions and sums as the serial kernel: the same bits. ``clock``:
+        the stamp buffer of the phase clock (``engine/phase_clock.py``; 0 and not compiled in
+        without one)."""
         team = self.team
         team.start()
         ti.loop_config(parallelize=team.size)
@@ -883,29 +896,38 @@ class Simulation:
                 done = 0
                 r = 0  # barrier round
                 while done < max_steps:
+                    self._stamp(clock, t, done, 0)
                     s = self._box_scaling()
                     L = self.box[None] * s
                     self._kick_drift(d[0], d[1], s, L)
+                    self._stamp(clock, t, done, 1)
                     if team.sync(r) != 0:
                         break
+                    self._stamp(clock, t, done, 2)
                     if t == 0:  # nobody reads the box again before the next barrier
                         self.box[None] = L
                     rate = self.rate[None]
                     b = team.share(t, (self.nl.npairs[None] + LANES - 1) // LANES)
                     # from block 0, not b[0]: a loop index that starts at a runtime offset made
-                    # the pair block 1.3x slower (measured; the 8-lane loads are not vectorised)
+                    # the pair block 1.3-2x slower (measured; the 8-lane loads are not vectorised)
                     for blk in range(b[1]):
                         if blk >= b[0]:
                             self._pair_block(pb, blk * LANES, self.dt, L, rate)
+                    self._stamp(clock, t, done, 3)
                     if team.sync(r + 1) != 0:
                         break
+                    self._stamp(clock, t, done, 4)
                     self._kick_check(pb, d[0], d[1])
+                    self._stamp(clock, t, done, 5)
                     if team.sync(r + 2) != 0:
                         break
+                    self._stamp(clock, t, done, 6)
                     if t == 0:
                         self._end_of_step(pb, stop_calm)
+                    self._stamp(clock, t, done, 7)
                     if team.sync(r + 3) != 0:
                         break
+                    self._stamp(clock, t, done, 8)
                     r += 4
                     done += 1
                     if self._stop[None] != 0:
@@ -913,6 +935,13 @@ class Simulation:
                 if t == 0:
                     team.done[None] = done
         return team.done[None]
+
+    @ti.func
+    def _stamp(self, clock, t, step, k):
+        """Stamp k of member t in this call's step ``step`` (engine/phase_clock.py); nothing
+        without a phase clock."""
+        if ti.static(self._clocked):
+            self._clock.stamp(clock, t, step, k)
 
     @ti.kernel
     def _step_parallel(self, pb: ti.template(), stop_calm: ti.i32) -> ti.i32:

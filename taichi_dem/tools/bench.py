@@ -19,6 +19,8 @@ the code measured: :func:`source_version`).
   rows; ``--what cells`` and ``--what render`` run :mod:`.bench_cells` and :mod:`.bench_render`.
 * ``--what estimate``: the step cost model and the run-time estimate against the start of real
   runs (:func:`check_estimate`) at each N.
+* ``--what phases``: where the persistent kernel's step goes, per team member and phase
+  (:func:`bench_phases`, CPU only).
 """
 
 from __future__ import annotations
@@ -130,6 +132,47 @@ def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch
     return results
 
 
+def bench_phases(state, threads=(1, 2), steps: int = 2000, scene: str = "dense") -> list[dict]:
+    """Where the persistent kernel's step goes (``engine/phase_clock.py``): for each thread
+    count a fresh uncached runtime, ``steps`` steps of warm-up, then ``steps`` timed steps with
+    every member stamping the phases of every step. One row per (thread count, member): the
+    mean microseconds a step in each phase (``PHASES``; a wait is the barrier after the phase
+    before it) and the wall time a step; the neighbour-list rebuilds between kernel calls and
+    the chunk starts are the difference between the wall time and the team's time."""
+    from taichi_dem.engine import backend
+    from taichi_dem.engine.phase_clock import PHASES, PhaseClock
+    from taichi_dem.engine.simulation import Simulation
+
+    n = state.n
+    rows = []
+    for th in threads:
+        cfg = bench_config(n, "cpu", th, "persistent")
+        backend.init("cpu", th, cfg.numerics.precision, offline_cache=False)
+        clock = PhaseClock(th, cfg.numerics.chunk)
+        warned = []
+        sim = Simulation(cfg, state.position, state.box, warn=warned.append, phase_clock=clock)
+        if sim.kernel != "persistent":
+            raise RuntimeError(f"bench --what phases: the persistent kernel does not run here: {warned}")
+        for timed in (False, True):  # warm-up (compiles every kernel), then the measurement
+            sim.set_state(state)
+            start_servo(sim, cfg, scene)
+            clock.total_ns[:] = 0
+            clock.counted = 0
+            load0 = os.getloadavg()[0]
+            t = time.perf_counter()
+            sim.run(steps)
+            wall = time.perf_counter() - t
+        us = clock.per_step_us()
+        for m in range(th):
+            rows.append({"what": "phases", "scene": scene, "n": n, "threads": th, "member": m,
+                         "steps": clock.counted, "us_per_step_wall": wall / steps * 1e6,
+                         "us_per_step_team": float(us[m].sum()),
+                         **{f"{p}_us": float(us[m, i]) for i, p in enumerate(PHASES)},
+                         "unpinned": warned[0] if warned else None, "machine": machine(),
+                         "load_before": load0, "load_after": os.getloadavg()[0]})
+    return rows
+
+
 def calibrate(threads, kernels, arch: str = "cpu", steps: int = 2000, relax: int = 20000,
               sizes=None, emit=lambda rows: None) -> tuple[list[dict], cost.CostModel]:
     """Bench rows of both scenes at ``sizes`` (default :data:`CALIBRATION_N`) and the step cost
@@ -223,6 +266,11 @@ def _print(rows: list[dict], as_json: bool):
                   f"{r['us_per_step_estimate']:.1f} (ratio {r['ratio_to_estimate']:.2f}); start-up "
                   f"{r['start_up_s']:.1f} s, mean {r['us_per_step_mean']:.1f} us/step, slowest block "
                   f"{r['slowest_block_s']:.3f} s, load {r['load_before']:.1f}/{r['load_after']:.1f}")
+        elif r["what"] == "phases":
+            from taichi_dem.engine.phase_clock import PHASES
+            print(f"phases n={r['n']} threads={r['threads']} member {r['member']}: "
+                  + ", ".join(f"{p} {r[p + '_us']:.1f}" for p in PHASES)
+                  + f" us/step; team {r['us_per_step_team']:.1f}, wall {r['us_per_step_wall']:.1f}")
         elif r["what"] == "cost":
             print(f"cost {r['kernel']} threads={r['threads']}: {r['overhead_s'] * 1e6:.2f} us/step "
                   f"+ {r['per_disc_s'] * 1e9:.2f} ns/disc + {r['per_pair_s'] * 1e9:.2f} ns/pair")
@@ -263,6 +311,10 @@ def bench_command(args) -> int:
                               reuse=(relaxed, threads[0])))
             if what == "lammps":
                 emit(bench_lammps(state, ranks=threads, steps=steps))
+    if what == "phases":
+        for n in sizes:
+            state = relaxed_scene(n, args.relax, "cpu", threads=threads[0]).state()
+            emit(bench_phases(state, threads, args.steps))
     if what == "estimate":
         for n in sizes:
             emit([check_estimate(n, th, k, args.steps, args.arch) for th in threads for k in kernels])

@@ -9,7 +9,8 @@ each kernel wins). Estimate rows (``bench --what estimate``) give the measured c
 the start of a real run against the step cost model and the run-time estimate. LAMMPS rows
 (``bench --what lammps``) give one line per bench invocation: our fastest kernel on each thread
 count beside LAMMPS on as many MPI ranks, and how far the two codes' forces on the same state
-are apart. ``--table`` picks one kind (engine rows saved with LAMMPS rows repeat an N per
+are apart. Phase rows (``bench --what phases``) give where each team member's step goes.
+``--table`` picks one kind (engine rows saved with LAMMPS rows repeat an N per
 invocation, so their engine table would keep only the last).
 """
 
@@ -23,7 +24,7 @@ import sys
 from taichi_dem.tools.markdown import table as markdown_table
 
 ORDER = ("serial", "persistent", "parallel")
-KINDS = ("engine", "estimate", "lammps")
+KINDS = ("engine", "estimate", "lammps", "phases")
 
 
 def read_rows(paths) -> list[dict]:
@@ -136,6 +137,19 @@ def lammps_table(rows: list[dict]) -> str:
     return markdown_table(head, lines)
 
 
+def phases_table(rows: list[dict]) -> str:
+    """Markdown: a line per (N, threads, member) of the phase rows, microseconds a step."""
+    from taichi_dem.engine.phase_clock import PHASES
+
+    rows = sorted((r for r in rows if r.get("what") == "phases"),
+                  key=lambda r: (r["n"], r["threads"], r["member"]))
+    head = ["N", "threads", "member"] + list(PHASES) + ["team", "wall"]
+    lines = [[f"{r['n']:,}", str(r["threads"]), str(r["member"])]
+             + [f"{r[p + '_us']:.1f}" for p in PHASES]
+             + [f"{r['us_per_step_team']:.1f}", f"{r['us_per_step_wall']:.1f}"] for r in rows]
+    return markdown_table(head, lines)
+
+
 def tables(rows: list[dict], kind: str | None = None) -> str:
     """Every table the rows hold (or those of ``kind``: engine, estimate, lammps), each under a
     heading line."""
@@ -151,8 +165,11 @@ def tables(rows: list[dict], kind: str | None = None) -> str:
     if kind in (None, "lammps") and any(r.get("what") == "lammps" for r in rows):
         out.append("side by side with LAMMPS (particle-steps/s; t = our threads = LAMMPS's MPI "
                    "ranks)\n\n" + lammps_table(rows))
+    if kind in (None, "phases") and any(r.get("what") == "phases" for r in rows):
+        out.append("where the persistent kernel's step goes (us a step; a wait is the barrier "
+                   "after the phase before it)\n\n" + phases_table(rows))
     if not out:
-        raise ValueError(f"no {kind or 'engine, estimate or lammps'} rows in the files")
+        raise ValueError(f"no {kind or 'engine, estimate, lammps or phases'} rows in the files")
     return "\n".join(out)  # each table ends in a newline
 
 
