@@ -68,7 +68,7 @@ def test_stamps_add_up_and_change_no_bit(threads):
     rows = out["rows"]
     assert [r["member"] for r in rows] == list(range(threads))
     for r in rows:
-        assert r["steps"] == steps and r["threads"] == threads
+        assert r["steps"] == steps and r["threads"] == threads and r["repeat"] == 3
         phases = [r[k] for k in r if k.endswith("_us")]
         assert len(phases) == 8 and min(phases) >= 0
         assert sum(phases) == pytest.approx(r["us_per_step_team"], rel=1e-9)

@@ -132,13 +132,15 @@ def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch
     return results
 
 
-def bench_phases(state, threads=(1, 2), steps: int = 2000, scene: str = "dense") -> list[dict]:
+def bench_phases(state, threads=(1, 2), steps: int = 2000, repeat: int = 3,
+                 scene: str = "dense") -> list[dict]:
     """Where the persistent kernel's step goes (``engine/phase_clock.py``): for each thread
-    count a fresh uncached runtime, ``steps`` steps of warm-up, then ``steps`` timed steps with
-    every member stamping the phases of every step. One row per (thread count, member): the
-    mean microseconds a step in each phase (``PHASES``; a wait is the barrier after the phase
-    before it) and the wall time a step; the neighbour-list rebuilds between kernel calls and
-    the chunk starts are the difference between the wall time and the team's time."""
+    count a fresh uncached runtime, ``steps`` steps of warm-up, then ``repeat`` times ``steps``
+    timed steps from the same state with every member stamping the phases of every step; the
+    fastest of them (wall time) is kept, as in :func:`bench_engine`. One row per (thread count,
+    member): the mean microseconds a step in each phase (``PHASES``; a wait is the barrier after
+    the phase before it) and the wall time a step; the neighbour-list rebuilds between kernel
+    calls and the chunk starts are the difference between the wall time and the team's time."""
     from taichi_dem.engine import backend
     from taichi_dem.engine.phase_clock import PHASES, PhaseClock
     from taichi_dem.engine.simulation import Simulation
@@ -153,19 +155,22 @@ def bench_phases(state, threads=(1, 2), steps: int = 2000, scene: str = "dense")
         sim = Simulation(cfg, state.position, state.box, warn=warned.append, phase_clock=clock)
         if sim.kernel != "persistent":
             raise RuntimeError(f"bench --what phases: the persistent kernel does not run here: {warned}")
-        for timed in (False, True):  # warm-up (compiles every kernel), then the measurement
+        best = (math.inf, None, 0)
+        load0 = os.getloadavg()[0]
+        for timed in range(repeat + 1):  # a warm-up (compiles every kernel), then the repeats
             sim.set_state(state)
             start_servo(sim, cfg, scene)
             clock.total_ns[:] = 0
             clock.counted = 0
-            load0 = os.getloadavg()[0]
             t = time.perf_counter()
             sim.run(steps)
             wall = time.perf_counter() - t
-        us = clock.per_step_us()
+            if timed and wall < best[0]:
+                best = (wall, clock.per_step_us(), clock.counted)
+        wall, us, counted = best
         for m in range(th):
             rows.append({"what": "phases", "scene": scene, "n": n, "threads": th, "member": m,
-                         "steps": clock.counted, "us_per_step_wall": wall / steps * 1e6,
+                         "steps": counted, "repeat": repeat, "us_per_step_wall": wall / steps * 1e6,
                          "us_per_step_team": float(us[m].sum()),
                          **{f"{p}_us": float(us[m, i]) for i, p in enumerate(PHASES)},
                          "unpinned": warned[0] if warned else None, "machine": machine(),
