@@ -78,3 +78,11 @@ def test_stamps_add_up_and_change_no_bit(threads):
     if threads == 2:
         assert rows[1]["end_of_step_us"] < rows[0]["end_of_step_us"]
         assert rows[1]["wait_4_us"] > 0
+
+
+@pytest.mark.parametrize("flags", [["--arch", "cuda"], ["--kernel", "serial"]])
+def test_bench_phases_refuses_what_it_cannot_time(flags, capsys):
+    from taichi_dem.cli import main
+
+    assert main(["bench", "--what", "phases", "--n", "100", *flags]) == 2  # before any compute
+    assert "--what phases times the persistent kernel on the CPU" in capsys.readouterr().err

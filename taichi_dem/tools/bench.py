@@ -296,6 +296,9 @@ def bench_command(args) -> int:
     kernels = cost.KERNELS if args.kernel == "all" else (args.kernel,)
     sizes = SCALING_N if args.scaling else args.n
 
+    if what == "phases" and (args.arch != "cpu" or args.kernel not in ("auto", "persistent")):
+        raise ValueError(f"--what phases times the persistent kernel on the CPU (--arch "
+                         f"{args.arch}, --kernel {args.kernel}: leave both out)")
     stamp = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": source_version()}
 
     def emit(rows):
