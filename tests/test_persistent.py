@@ -155,3 +155,40 @@ def test_run_with_arch_cuda_stops_before_anything_is_written(tmp_path):
     assert res.returncode == 2
     assert "error: backend.arch = 'cuda'" in res.stderr
     assert not out.exists() or list(out.iterdir()) == []  # no run file, no log
+
+
+def test_a_rebuild_inside_the_team_is_a_restore_point_the_fallback_keeps():
+    """The team rebuilds the list inside its call (as the serial kernel does) and keeps a new
+    restore point after it: a watchdog firing after such a rebuild (injected right after the
+    first one) restores that point, not the chunk start, and the serial kernel continues bitwise
+    as if the team had never stopped, counting the steps and the rebuild done before it."""
+    steps = 600
+    cfg = config.Config().replace(backend={"kernel": "serial", "threads": 1},
+                                  numerics={"chunk": 10_000, "sort_every": 1000})
+
+    def run(kernel, inject):
+        sim = Simulation(cfg.replace(backend={"kernel": kernel}), *dense(), warn=warnings.append)
+        if inject:
+            sim.team.abort_after_rebuild = True
+        p_ext = 0.1 * sim.model.pressure_scale
+        sim.set_servo(p_ext, rate_cap(p_ext, sim.model.mass, cfg.controller.max_inertial_number))
+        assert sim.run(steps) == steps
+        return sim
+
+    warnings = []
+    reference = run("serial", False)
+    clean = run("persistent", False)
+    assert clean.kernel == "persistent" and not warnings
+    assert clean.nl.rebuilds == reference.nl.rebuilds >= 3  # all but the first inside the calls
+    sim = run("persistent", True)
+    assert sim.kernel == "serial" and len(warnings) == 1 and "timed out" in warnings[0]
+    restored_at = int(warnings[0].split("continuing from step ")[1].split()[0])
+    assert 0 < restored_at < steps  # the point after the rebuild, not the chunk start (step 0)
+    for other in (clean, sim):
+        a, b = other.state(), reference.state()
+        for key in ("position", "velocity", "angular_velocity", "box", "rate", "history_pairs",
+                    "history_displacement"):
+            assert np.array_equal(getattr(a, key), getattr(b, key)), key
+        assert other.step == reference.step == steps
+        assert other.nl.rebuilds == reference.nl.rebuilds
+        assert np.array_equal(other.stress_tensor(), reference.stress_tensor())

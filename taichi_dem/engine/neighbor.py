@@ -278,6 +278,15 @@ class NeighborList:
                 code = REBUILT
         return code
 
+    @ti.func
+    def undo_overflowed(self):
+        """After :meth:`rebuild_fused` returned OVERFLOW: the previous list's CSR back (the
+        overflowed build rewrote only ``pair_start`` and the cell bins, not the pairs, their
+        history or the j-list), so the buffer holds the previous list whole again."""
+        ti.loop_config(serialize=True)
+        for i in range(self.n + 1):
+            self.pair_start[i] = self.old_start[i]
+
     # ``bin`` and ``half_list`` work on the first n <= self.n discs (the list's own builds use
     # all of them): the grid tests run discs of many counts through one compiled list.
     @ti.kernel

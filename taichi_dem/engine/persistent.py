@@ -77,6 +77,9 @@ class Team:
         self.done = ti.field(ti.i32, ())  # steps the team completed (member 0 writes it)
         self.worker = ti.field(ti.i32, self.size)  # worker thread of each member (self-test)
         self.spin_limit[None] = int(spin_limit)
+        # fault injection for the tests: the team aborts right after a rebuild inside it, as if
+        # a watchdog had fired there (compile time; off in runs)
+        self.abort_after_rebuild = False
 
     @ti.func
     def start(self):
@@ -103,9 +106,15 @@ class Team:
         if c >= ti.i64(ABORT):
             aborted = 1
         elif c < target:  # the watchdog: give up and release everyone
-            ti.atomic_add(self.count[None], ti.i64(ABORT))
+            self.abort()
             aborted = 1
         return aborted
+
+    @ti.func
+    def abort(self):
+        """Mark the team aborted (what a watchdog does): every member leaves at its next
+        barrier."""
+        ti.atomic_add(self.count[None], ti.i64(ABORT))
 
     def aborted(self) -> bool:
         """Whether the last team call was aborted by a watchdog."""

@@ -160,11 +160,20 @@ class Simulation:
         self._good_rate = ti.Vector.field(2, fp, ())
         self._good_step = ti.field(ti.i64, ())
         self._good_time = ti.field(ti.f64, ())
-        if self.kernel == "persistent":  # the rest of the chunk start, for the fallback
+        if self.kernel == "persistent":  # the team's restore point, for the fallback
             self.team = persistent.Team(cfg.backend.threads)
-            self._good_f = ti.Vector.field(2, fp, n)
-            self._good_t = ti.field(fp, n)
-            self._good_calm = ti.field(ti.i32, ())
+            self._team_x = ti.Vector.field(2, fp, n)
+            self._team_v = ti.Vector.field(2, fp, n)
+            self._team_w = ti.field(fp, n)
+            self._team_f = ti.Vector.field(2, fp, n)
+            self._team_t = ti.field(fp, n)
+            self._team_box = ti.Vector.field(2, fp, ())
+            self._team_rate = ti.Vector.field(2, fp, ())
+            self._team_step = ti.field(ti.i64, ())
+            self._team_time = ti.field(ti.f64, ())
+            self._team_calm = ti.field(ti.i32, ())
+            self._team_code = ti.field(ti.i32, ())  # code of the team's last inline rebuild
+            self._team_inline = ti.field(ti.i32, ())  # inline rebuilds of the last team call
         self._tmp_v = ti.Vector.field(2, fp, n)
         self._tmp_s = ti.field(fp, n)
         self._tmp_i = ti.field(ti.i32, n)
@@ -456,33 +465,39 @@ class Simulation:
                 self._rebuild(sort=(self.nl.rebuilds % self.sort_every == 0))
             self._save_good()
             want = min(self.chunk, steps - done)
+            nl = self.nl
+            r = nl.rebuilds % self.sort_every
+            free = 0 if r == 0 else self.sort_every - r  # inline rebuilds before a sorting one
             if self.kernel == "persistent":
-                self._keep_chunk_start(self.nl.pb)
-                k = self._advance_persistent(self.nl.pb, want, int(stop_when_calm),
-                                             self._clock.base if self._clock else 0)
-                if self.team.aborted():
-                    self._leave_team()
+                self._keep_team_start(nl.pb)
+                step0 = self.step
+                got = self._advance_persistent(nl.pb, want, int(stop_when_calm),
+                                               self._clock.base if self._clock else 0, nl.slot_j,
+                                               nl.slots, nl.pb.capacity - nl.block, free)
+                nl.rebuilds += int(self._team_inline[None])  # kept by a restore too
+                if self.team.aborted():  # back to the last restore point (chunk start or the
+                    self._leave_team()  # last inline rebuild), then the serial kernel
+                    done += self.step - step0
                     continue
+                k = int(got[0])
                 if self._clock is not None:
                     self._clock.collect(k)
             elif self.kernel == "serial":
-                nl = self.nl
-                r = nl.rebuilds % self.sort_every
-                free = 0 if r == 0 else self.sort_every - r  # rebuilds before a sorting one
                 got = self._advance_serial(nl.pb, nl.slot_j, want, int(stop_when_calm), nl.slots,
                                            nl.pb.capacity - nl.block, free)
                 k = int(got[0])
                 nl.rebuilds += int(got[1])
-                if got[2] == OVERFLOW:  # an inline rebuild kept the old list, the new overflowed
-                    nl.finish_overflowed(self.position, self.box, self.rate)
-                    self._stop[None] = self._stop[None] & ~STOP_REBUILD
             else:
+                got = (0, 0, REBUILT)
                 k = 0
                 while k < want:
                     code = self._step_parallel(self.nl.pb, int(stop_when_calm))
                     k += 1
                     if code != 0:
                         break
+            if got[2] == OVERFLOW:  # an inline rebuild kept the old list, the new overflowed
+                nl.finish_overflowed(self.position, self.box, self.rate)
+                self._stop[None] = self._stop[None] & ~STOP_REBUILD
             done += k
             code = int(self._stop[None])
             self._stop[None] = 0
@@ -517,43 +532,56 @@ class Simulation:
         self._good_step[None] = self._step[None]
         self._good_time[None] = self._time[None]
 
-    @ti.kernel
-    def _keep_chunk_start(self, pb: ti.template()):
-        """What the persistent kernel's fallback needs besides :meth:`_save_good`."""
+    @ti.func
+    def _keep_restore_point(self, pb: ti.template()):
+        """The state the persistent kernel's fallback restores (disc state, forces, tangential
+        history, box, rate, step, time, calm count): kept at a chunk start and again after each
+        rebuild inside the team, so that it always belongs to the pair list in the buffer."""
         ti.loop_config(serialize=True)
         for i in range(self.n):
-            self._good_f[i] = self.force[i]
-            self._good_t[i] = self.torque[i]
+            self._team_x[i] = self.position[i]
+            self._team_v[i] = self.velocity[i]
+            self._team_w[i] = self.omega[i]
+            self._team_f[i] = self.force[i]
+            self._team_t[i] = self.torque[i]
         ti.loop_config(serialize=True)
         for k in range(self.nl.npairs[None]):
             pb.xi_saved[k] = pb.xi[k]
-        self._good_calm[None] = self._calm[None]
+        self._team_box[None] = self.box[None]
+        self._team_rate[None] = self.rate[None]
+        self._team_step[None] = self._step[None]
+        self._team_time[None] = self._time[None]
+        self._team_calm[None] = self._calm[None]
 
     @ti.kernel
-    def _restore_chunk_start(self, pb: ti.template()):
+    def _keep_team_start(self, pb: ti.template()):
+        self._keep_restore_point(pb)
+
+    @ti.kernel
+    def _restore_team_point(self, pb: ti.template()):
         ti.loop_config(serialize=True)
         for i in range(self.n):
-            self.position[i] = self._good_x[i]
-            self.velocity[i] = self._good_v[i]
-            self.omega[i] = self._good_w[i]
-            self.force[i] = self._good_f[i]
-            self.torque[i] = self._good_t[i]
+            self.position[i] = self._team_x[i]
+            self.velocity[i] = self._team_v[i]
+            self.omega[i] = self._team_w[i]
+            self.force[i] = self._team_f[i]
+            self.torque[i] = self._team_t[i]
         ti.loop_config(serialize=True)
         for k in range(self.nl.npairs[None]):
             pb.xi[k] = pb.xi_saved[k]
-        self.box[None] = self._good_box[None]
-        self.rate[None] = self._good_rate[None]
-        self._step[None] = self._good_step[None]
-        self._time[None] = self._good_time[None]
-        self._calm[None] = self._good_calm[None]
+        self.box[None] = self._team_box[None]
+        self.rate[None] = self._team_rate[None]
+        self._step[None] = self._team_step[None]
+        self._time[None] = self._team_time[None]
+        self._calm[None] = self._team_calm[None]
         self._stop[None] = 0
         self._err[None] = 0
         self.nl.update_threshold(self.box[None], self.rate[None])
 
     def _leave_team(self):
-        """A team member's watchdog fired (engine/persistent.py): back to the chunk start, and
-        the serial kernel from now on (the same bits)."""
-        self._restore_chunk_start(self.nl.pb)
+        """A team member's watchdog fired (engine/persistent.py): back to the team's last
+        restore point, and the serial kernel from now on (the same bits)."""
+        self._restore_team_point(self.nl.pb)
         self.kernel = "serial"
         self._warn(f"warning: a barrier of the persistent kernel timed out (a team member did not "
                    f"run within {int(self.team.spin_limit[None])} spins); continuing from step "
@@ -879,21 +907,27 @@ class Simulation:
 
     @ti.kernel
     def _advance_persistent(self, pb: ti.template(), max_steps: ti.i32, stop_calm: ti.i32,
-                            clock: ti.i64) -> ti.i32:
+                            clock: ti.i64, slot_j: ti.template(), slots: ti.i32,
+                            capacity: ti.i32, free: ti.i32) -> ti.types.vector(3, ti.i32):
         """The serial kernel's steps on a team of threads (``engine/persistent.py``): member t
         kicks, drifts and gathers its slice of the discs and computes its slice of the pair
         blocks; the team's barrier separates the phases; member 0 updates the box and does the
-        end of step. Same expressions and sums as the serial kernel: the same bits. ``clock``:
-        the stamp buffer of the phase clock (``engine/phase_clock.py``; 0 and not compiled in
-        without one)."""
+        end of step, and the rebuilds that do not sort (at most ``free``, as the serial kernel:
+        the same function between the same steps), after which it keeps a new restore point
+        for the fallback. Same expressions and sums as the serial kernel: the same bits.
+        ``clock``: the stamp buffer of the phase clock (``engine/phase_clock.py``; 0 and not
+        compiled in without one). Returns (steps done, inline rebuilds, last rebuild code)."""
         team = self.team
         team.start()
+        self._team_inline[None] = 0
+        self._team_code[None] = REBUILT
         ti.loop_config(parallelize=team.size)
         for k in range(team.size * persistent.SLOT):  # one member per task
             if k % persistent.SLOT == 0:
                 t = k // persistent.SLOT
                 d = team.share(t, self.n)
                 done = 0
+                inline = 0  # rebuilds inside this call
                 r = 0  # barrier round
                 while done < max_steps:
                     self._stamp(clock, t, done, 0)
@@ -930,11 +964,34 @@ class Simulation:
                     self._stamp(clock, t, done, 8)
                     r += 4
                     done += 1
-                    if self._stop[None] != 0:
+                    # every member reads the stop flags here; member 0 clears them only after
+                    # the next barrier (nobody writes them before the next step's kick_check)
+                    stop = self._stop[None]
+                    if stop == STOP_REBUILD and inline < free and done < max_steps:
+                        if t == 0:  # alone, while the others wait at the barrier
+                            code = self.nl.rebuild_fused(self.position, self.box, self.rate,
+                                                         slot_j, slots, pb, capacity)
+                            self._team_code[None] = code
+                            if code == REBUILT:
+                                self._keep_restore_point(pb)
+                                self._team_inline[None] += 1
+                                if ti.static(team.abort_after_rebuild):
+                                    team.abort()
+                            else:  # OVERFLOW: the list stays the one of the restore point,
+                                self.nl.undo_overflowed()  # the caller grows the buffers
+                        if team.sync(r) != 0:
+                            break
+                        r += 1
+                        if self._team_code[None] == REBUILT:
+                            inline += 1
+                            stop = 0
+                            if t == 0:
+                                self._stop[None] = 0
+                    if stop != 0:
                         break
                 if t == 0:
                     team.done[None] = done
-        return team.done[None]
+        return ti.Vector([team.done[None], self._team_inline[None], self._team_code[None]])
 
     @ti.func
     def _stamp(self, clock, t, step, k):
