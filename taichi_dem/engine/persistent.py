@@ -32,8 +32,9 @@ changed the pass), the first would wait forever. The persistent kernel therefore
 3. in the run every wait gives up after ``Team.spin_limit`` spins (a watchdog: ~1 minute on a
    2 GHz core; a healthy wait is microseconds): the waiting member marks the team aborted (the
    counter jumps by ABORT), every member leaves at its next barrier, and the Simulation restores
-   the state of the chunk start and continues with the serial kernel, bitwise as if nothing had
-   happened.
+   the team's last restore point (the chunk start, or the state right after the team's last
+   rebuild of the neighbour list, which member 0 keeps before the team meets again) and
+   continues with the serial kernel, bitwise as if nothing had happened.
 
 Once the self-test passed, the members' pool threads are pinned to a CPU each (``affinity.py``:
 a member moved by the OS, or queued behind its team mate, stalls the team at every barrier);

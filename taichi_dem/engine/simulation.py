@@ -34,13 +34,15 @@ launch or thread-pool cost); the parallel kernel is one call per step whose loop
 the persistent kernel runs the steps of a chunk inside one call on a team of ``backend.threads``
 threads, each owning a slice of the discs and of the pair blocks, the phases 1-4 separated by a
 spin barrier (``engine/persistent.py``: the team, its barrier and the guard against deadlock;
-a watchdog restores the chunk start and continues with the serial kernel). A chunk ends at its
-step count, when the neighbour list must be rebuilt, on an error, or (if asked) when the
-equilibrium criteria have held for a window. The rebuild (discs sorted by cell every
-``numerics.sort_every`` rebuilds, tangential history carried across) is done at the start of the
-next chunk; the serial kernel does a rebuild that does not sort inside the chunk, in one fused
-function (``NeighborList.rebuild_fused``: the same loops, so the same bits), which saves the return
-to Python and ~10 kernel launches per rebuild (a loose sample rebuilds every ~40 steps). All three kernels give bitwise identical results on the CPU, on any thread count:
+a watchdog restores the team's last restore point, the chunk start or its last rebuild, and
+continues with the serial kernel). A chunk ends at its step count, when the neighbour list must
+be rebuilt with a sort, on an error, or (if asked) when the equilibrium criteria have held for a
+window. The rebuild (discs sorted by cell every ``numerics.sort_every`` rebuilds, tangential
+history carried across) that sorts is done at the start of the next chunk; the serial and the
+persistent kernels do a rebuild that does not sort inside the chunk (the persistent kernel on
+member 0 while the team waits), in one fused function (``NeighborList.rebuild_fused``: the same
+loops, so the same bits), which saves the return to Python, the chunk start and ~10 kernel
+launches per rebuild (a loose sample rebuilds every ~40 steps). All three kernels give bitwise identical results on the CPU, on any thread count:
 every quantity has one expression and every sum one order.
 
 This module is over 500 lines: it is one ``@ti.data_oriented`` class whose step kernels, state
