@@ -204,6 +204,13 @@ class Simulation:
         if md.dlvo_table > 0:
             self.dlvo_table.from_numpy(dlvo_table_np(ntab, md.vdw, md.edl, md.kappa, md.a_c, md.h_on,
                                                      md.h_cut, md.min_separation_rule).astype(self._np_fp))
+        if self.kernel == "persistent":  # (live, kept) pairs of the team's restore point
+            self._team_discs = ((self.position, self._team_x), (self.velocity, self._team_v),
+                                (self.omega, self._team_w), (self.force, self._team_f),
+                                (self.torque, self._team_t))
+            self._team_scalars = ((self.box, self._team_box), (self.rate, self._team_rate),
+                                  (self._step, self._team_step), (self._time, self._team_time),
+                                  (self._calm, self._team_calm))
         self.nl = NeighborList(n, md.r_list, md.skin, self.dt, fp, self.serial,
                                cfg.numerics.pair_capacity, LANES)
         self.set_state(fresh_state(position, box, velocity, angular_velocity))
@@ -535,25 +542,33 @@ class Simulation:
         self._good_time[None] = self._time[None]
 
     @ti.func
-    def _keep_restore_point(self, pb: ti.template()):
+    def _copy_restore_point(self, pb: ti.template(), keep: ti.template()):
         """The state the persistent kernel's fallback restores (disc state, forces, tangential
-        history, box, rate, step, time, calm count): kept at a chunk start and again after each
-        rebuild inside the team, so that it always belongs to the pair list in the buffer."""
+        history, box, rate, step, time, calm count): kept (``keep``) at a chunk start and again
+        after each rebuild inside the team, so that it always belongs to the pair list in the
+        buffer, or copied back."""
         ti.loop_config(serialize=True)
         for i in range(self.n):
-            self._team_x[i] = self.position[i]
-            self._team_v[i] = self.velocity[i]
-            self._team_w[i] = self.omega[i]
-            self._team_f[i] = self.force[i]
-            self._team_t[i] = self.torque[i]
+            for live, kept in ti.static(self._team_discs):
+                if ti.static(keep):
+                    kept[i] = live[i]
+                else:
+                    live[i] = kept[i]
         ti.loop_config(serialize=True)
         for k in range(self.nl.npairs[None]):
-            pb.xi_saved[k] = pb.xi[k]
-        self._team_box[None] = self.box[None]
-        self._team_rate[None] = self.rate[None]
-        self._team_step[None] = self._step[None]
-        self._team_time[None] = self._time[None]
-        self._team_calm[None] = self._calm[None]
+            if ti.static(keep):
+                pb.xi_saved[k] = pb.xi[k]
+            else:
+                pb.xi[k] = pb.xi_saved[k]
+        for live, kept in ti.static(self._team_scalars):
+            if ti.static(keep):
+                kept[None] = live[None]
+            else:
+                live[None] = kept[None]
+
+    @ti.func
+    def _keep_restore_point(self, pb: ti.template()):
+        self._copy_restore_point(pb, True)
 
     @ti.kernel
     def _keep_team_start(self, pb: ti.template()):
@@ -561,21 +576,7 @@ class Simulation:
 
     @ti.kernel
     def _restore_team_point(self, pb: ti.template()):
-        ti.loop_config(serialize=True)
-        for i in range(self.n):
-            self.position[i] = self._team_x[i]
-            self.velocity[i] = self._team_v[i]
-            self.omega[i] = self._team_w[i]
-            self.force[i] = self._team_f[i]
-            self.torque[i] = self._team_t[i]
-        ti.loop_config(serialize=True)
-        for k in range(self.nl.npairs[None]):
-            pb.xi[k] = pb.xi_saved[k]
-        self.box[None] = self._team_box[None]
-        self.rate[None] = self._team_rate[None]
-        self._step[None] = self._team_step[None]
-        self._time[None] = self._team_time[None]
-        self._calm[None] = self._team_calm[None]
+        self._copy_restore_point(pb, False)
         self._stop[None] = 0
         self._err[None] = 0
         self.nl.update_threshold(self.box[None], self.rate[None])
