@@ -566,13 +566,9 @@ class Simulation:
             else:
                 live[None] = kept[None]
 
-    @ti.func
-    def _keep_restore_point(self, pb: ti.template()):
-        self._copy_restore_point(pb, True)
-
     @ti.kernel
     def _keep_team_start(self, pb: ti.template()):
-        self._keep_restore_point(pb)
+        self._copy_restore_point(pb, True)
 
     @ti.kernel
     def _restore_team_point(self, pb: ti.template()):
@@ -976,7 +972,7 @@ class Simulation:
                                                          slot_j, slots, pb, capacity)
                             self._team_code[None] = code
                             if code == REBUILT:
-                                self._keep_restore_point(pb)
+                                self._copy_restore_point(pb, True)
                                 self._team_inline[None] += 1
                                 if ti.static(team.abort_after_rebuild):
                                     team.abort()
