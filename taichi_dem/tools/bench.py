@@ -139,8 +139,9 @@ def bench_phases(state, threads=(1, 2), steps: int = 2000, repeat: int = 3,
     timed steps from the same state with every member stamping the phases of every step; the
     fastest of them (wall time) is kept, as in :func:`bench_engine`. One row per (thread count,
     member): the mean microseconds a step in each phase (``PHASES``; a wait is the barrier after
-    the phase before it) and the wall time a step; the neighbour-list rebuilds between kernel
-    calls and the chunk starts are the difference between the wall time and the team's time."""
+    the phase before it) and the wall time a step; the neighbour-list rebuilds (inside the
+    kernel call but between the stamped steps, or between calls when they sort) and the chunk
+    starts are the difference between the wall time and the team's time."""
     from taichi_dem.engine import backend
     from taichi_dem.engine.phase_clock import PHASES, PhaseClock
     from taichi_dem.engine.simulation import Simulation
