@@ -63,6 +63,14 @@ def min_image_inside(d, box):
 
 
 @ti.func
+def _cell(p, L, ncx, ncy):
+    """Cell index of the point p in the box L (m) on an ncx x ncy grid (column-major in y)."""
+    cx = ti.min(ti.max(ti.cast(ti.floor(p[0] / L[0] * ncx), ti.i32), 0), ncx - 1)
+    cy = ti.min(ti.max(ti.cast(ti.floor(p[1] / L[1] * ncy), ti.i32), 0), ncy - 1)
+    return cx * ncy + cy
+
+
+@ti.func
 def _wrap(c, nc):
     """Cell index c in [-1, nc] wrapped into [0, nc)."""
     return ti.select(c < 0, c + nc, ti.select(c >= nc, c - nc, c))
@@ -254,17 +262,10 @@ class NeighborList:
         length not finite or below 2 r_list: nothing changed); OVERFLOW (the previous list is
         kept, the new one does not fit: :meth:`finish_overflowed` grows the buffers)."""
         L = box[None]
-        r_list = ti.cast(self.r_list, ti.f64)
-        lx = ti.cast(L[0], ti.f64)
-        ly = ti.cast(L[1], ti.f64)
+        g = self._grid(L)
+        ncx, ncy = g[0], g[1]
         code = BAD_BOX
-        if (lx >= 2.0 * r_list and ly >= 2.0 * r_list and not ti.math.isinf(lx)
-                and not ti.math.isinf(ly)):
-            # grid_shape(): floor(L / r_list) capped per axis, 1 if that is < 3
-            ncx = ti.min(ti.cast(ti.floor(lx / r_list), ti.i32), self.max_cells[0])
-            ncy = ti.min(ti.cast(ti.floor(ly / r_list), ti.i32), self.max_cells[1])
-            ncx = ti.select(ncx < 3, 1, ncx)
-            ncy = ti.select(ncy < 3, 1, ncy)
+        if g[2] == 1:
             self._copy_to_old_f(pb)
             self._identity_map_f()
             self._bin(position, L, self.n, ncx, ncy)
@@ -277,6 +278,26 @@ class NeighborList:
                 self._reset_reference_f(position, box, rate)
                 code = REBUILT
         return code
+
+    @ti.func
+    def _grid(self, L):
+        """(ncx, ncy, ok) for the box L (m): :func:`grid_shape` in a kernel; ok = 0 when a box
+        length is not finite or below 2 r_list (BAD_BOX)."""
+        r_list = ti.cast(self.r_list, ti.f64)
+        lx = ti.cast(L[0], ti.f64)
+        ly = ti.cast(L[1], ti.f64)
+        ok = 0
+        ncx = 1
+        ncy = 1
+        if (lx >= 2.0 * r_list and ly >= 2.0 * r_list and not ti.math.isinf(lx)
+                and not ti.math.isinf(ly)):
+            ok = 1
+            # grid_shape(): floor(L / r_list) capped per axis, 1 if that is < 3
+            ncx = ti.min(ti.cast(ti.floor(lx / r_list), ti.i32), self.max_cells[0])
+            ncy = ti.min(ti.cast(ti.floor(ly / r_list), ti.i32), self.max_cells[1])
+            ncx = ti.select(ncx < 3, 1, ncx)
+            ncy = ti.select(ncy < 3, 1, ncy)
+        return ti.Vector([ncx, ncy, ok])
 
     @ti.func
     def undo_overflowed(self):
@@ -300,15 +321,17 @@ class NeighborList:
     def _bin(self, position: ti.template(), L, n, ncx, ncy):
         ti.loop_config(serialize=self.serial)
         for i in range(n):
-            p = position[i]
-            cx = ti.min(ti.max(ti.cast(ti.floor(p[0] / L[0] * ncx), ti.i32), 0), ncx - 1)
-            cy = ti.min(ti.max(ti.cast(ti.floor(p[1] / L[1] * ncy), ti.i32), 0), ncy - 1)
-            self.cell_of[i] = cx * ncy + cy
-        ncell = ncx * ncy
+            self.cell_of[i] = _cell(position[i], L, ncx, ncy)
         ti.loop_config(serialize=self.serial)
-        for c in range(ncell + 1):
+        for c in range(ncx * ncy + 1):
             self.cell_start[c] = 0
             self.cell_cursor[c] = 0
+        self._sort_into_cells(n, ncx * ncy)
+
+    @ti.func
+    def _sort_into_cells(self, n, ncell):
+        """The counting sort of :meth:`bin` once ``cell_of`` is set and the cells cleared
+        (serial: stable, deterministic)."""
         ti.loop_config(serialize=True)
         for i in range(n):
             self.cell_start[self.cell_of[i] + 1] += 1
@@ -338,44 +361,61 @@ class NeighborList:
     @ti.func
     def _half_list(self, position: ti.template(), L, n, ncx, ncy, slot_j: ti.template(), slots,
                    pb: ti.template(), capacity):
+        ti.loop_config(serialize=self.serial)
+        for i in range(n):
+            self.pair_start[i + 1] = self._partners(position, L, i, ncx, ncy, slot_j, slots)
+        got = self._count_to_start(n)
+        if got[0] <= capacity and got[1] <= slots:
+            ti.loop_config(serialize=self.serial)
+            for i in range(n):
+                self._compact(pb, i, slot_j, slots)
+        return got
+
+    @ti.func
+    def _partners(self, position: ti.template(), L, i, ncx, ncy, slot_j: ti.template(), slots):
+        """The partners j > i of disc i within r_list in the 3 x 3 stencil of its cell, into
+        its scratch slots (at most ``slots`` written); returns how many there are."""
         r_list = ti.cast(self.r_list, ti.f64)  # an f64 value, also in f32 runs
         r2 = r_list * r_list
         sx = 1 if ncx >= 3 else 0
         sy = 1 if ncy >= 3 else 0
-        ti.loop_config(serialize=self.serial)
-        for i in range(n):
-            xi = position[i]
-            c = self.cell_of[i]
-            cx = c // ncy
-            cy = c % ncy
-            count = 0
-            for dx in range(-sx, sx + 1):
-                nx = _wrap(cx + dx, ncx)
-                for dy in range(-sy, sy + 1):
-                    nc = nx * ncy + _wrap(cy + dy, ncy)
-                    for s in range(self.cell_start[nc], self.cell_start[nc + 1]):
-                        j = self.cell_items[s]
-                        d = min_image_inside(position[j] - xi, L)
-                        # branch-free: write the candidate, keep it by advancing the count
-                        if count < slots:
-                            slot_j[i * slots + count] = j
-                        count += ti.select(j > i and d.dot(d) < r2, 1, 0)
-            self.pair_start[i + 1] = count
+        xi = position[i]
+        c = self.cell_of[i]
+        cx = c // ncy
+        cy = c % ncy
+        count = 0
+        for dx in range(-sx, sx + 1):
+            nx = _wrap(cx + dx, ncx)
+            for dy in range(-sy, sy + 1):
+                nc = nx * ncy + _wrap(cy + dy, ncy)
+                for s in range(self.cell_start[nc], self.cell_start[nc + 1]):
+                    j = self.cell_items[s]
+                    d = min_image_inside(position[j] - xi, L)
+                    # branch-free: write the candidate, keep it by advancing the count
+                    if count < slots:
+                        slot_j[i * slots + count] = j
+                    count += ti.select(j > i and d.dot(d) < r2, 1, 0)
+        return count
+
+    @ti.func
+    def _count_to_start(self, n):
+        """Per-disc counts in pair_start[1:] -> the CSR starts (serial prefix sum); returns
+        (number of pairs, largest count)."""
         self.pair_start[0] = 0
         most = 0
         ti.loop_config(serialize=True)
         for i in range(n):
             most = ti.max(most, self.pair_start[i + 1])
             self.pair_start[i + 1] += self.pair_start[i]
-        total = self.pair_start[n]
-        if total <= capacity and most <= slots:
-            ti.loop_config(serialize=self.serial)
-            for i in range(n):
-                base = self.pair_start[i]
-                for c in range(self.pair_start[i + 1] - base):
-                    pb.pair_i[base + c] = i
-                    pb.pair_j[base + c] = slot_j[i * slots + c]
-        return ti.Vector([total, most])
+        return ti.Vector([self.pair_start[n], most])
+
+    @ti.func
+    def _compact(self, pb: ti.template(), i, slot_j: ti.template(), slots):
+        """Disc i's partners from its scratch slots into the pair buffer."""
+        base = self.pair_start[i]
+        for c in range(self.pair_start[i + 1] - base):
+            pb.pair_i[base + c] = i
+            pb.pair_j[base + c] = slot_j[i * slots + c]
 
     @ti.kernel
     def _copy_to_old(self, pb: ti.template()):
@@ -417,19 +457,28 @@ class NeighborList:
         """New pair (a, b) takes the stretch of the same discs in the previous list, if any."""
         ti.loop_config(serialize=self.serial)
         for k in range(self.npairs[None]):
-            oa = self.old_of_new[pb.pair_i[k]]
-            ob = self.old_of_new[pb.pair_j[k]]
-            lo = ti.min(oa, ob)
-            hi = ti.max(oa, ob)
-            # no sign change when the pair's order flips: the scalar stretch is the same seen
-            # from either disc (n and t flip, and so does the vector stretch xi t of j relative
-            # to i; the pair block's vt and f_t are invariant in the same way)
-            xi = 0.0
-            for s in range(self.old_start[lo], self.old_start[lo + 1]):
-                if pb.old_j[s] == hi:
-                    xi = pb.old_xi[s]
-            pb.xi[k] = xi
-        # pad the list to whole blocks with a dummy pair (0, 1): computed, never read
+            self._transfer_one(pb, k)
+        self._pad(pb)
+
+    @ti.func
+    def _transfer_one(self, pb: ti.template(), k):
+        """Pair k takes the stretch of the same discs in the previous list, if any."""
+        oa = self.old_of_new[pb.pair_i[k]]
+        ob = self.old_of_new[pb.pair_j[k]]
+        lo = ti.min(oa, ob)
+        hi = ti.max(oa, ob)
+        # no sign change when the pair's order flips: the scalar stretch is the same seen
+        # from either disc (n and t flip, and so does the vector stretch xi t of j relative
+        # to i; the pair block's vt and f_t are invariant in the same way)
+        xi = 0.0
+        for s in range(self.old_start[lo], self.old_start[lo + 1]):
+            if pb.old_j[s] == hi:
+                xi = pb.old_xi[s]
+        pb.xi[k] = xi
+
+    @ti.func
+    def _pad(self, pb: ti.template()):
+        """Pad the list to whole blocks with a dummy pair (0, 1): computed, never read."""
         npairs = self.npairs[None]
         ti.loop_config(serialize=self.serial)
         for k in range(npairs, (npairs + self.block - 1) // self.block * self.block):
