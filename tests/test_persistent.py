@@ -169,7 +169,7 @@ def test_a_rebuild_inside_the_team_is_a_restore_point_the_fallback_keeps():
     def run(kernel, inject):
         sim = Simulation(cfg.replace(backend={"kernel": kernel}), *dense(), warn=warnings.append)
         if inject:
-            sim.team.abort_after_rebuild = True
+            sim.team.abort_in_rebuild = 7
         p_ext = 0.1 * sim.model.pressure_scale
         sim.set_servo(p_ext, rate_cap(p_ext, sim.model.mass, cfg.controller.max_inertial_number))
         assert sim.run(steps) == steps
@@ -192,3 +192,38 @@ def test_a_rebuild_inside_the_team_is_a_restore_point_the_fallback_keeps():
         assert other.step == reference.step == steps
         assert other.nl.rebuilds == reference.nl.rebuilds
         assert np.array_equal(other.stress_tensor(), reference.stress_tensor())
+
+
+@pytest.mark.parametrize("phase", [1, 3, 5, 6])
+def test_a_team_cut_short_inside_a_rebuild_gets_the_previous_list_back(phase):
+    """A watchdog firing at a barrier inside the team's rebuild (after phase 1: the previous
+    list copied; 3: the partners counted; 5: the pairs rewritten; 6: the history moved and the
+    j-list rebuilt, NeighborList.rebuild_team) leaves a half-built list: the fallback puts the
+    list of the restore point back (NeighborList.restore_previous) and the serial kernel ends
+    bitwise where the serial kernel alone does, with the same rebuilds."""
+    steps = 400
+    cfg = config.Config().replace(backend={"kernel": "serial", "threads": 1},
+                                  numerics={"chunk": 10_000, "sort_every": 1000})
+
+    def run(kernel, inject):
+        sim = Simulation(cfg.replace(backend={"kernel": kernel}), *dense(), warn=warnings.append)
+        if inject:
+            sim.team.abort_in_rebuild = inject
+        p_ext = 0.1 * sim.model.pressure_scale
+        sim.set_servo(p_ext, rate_cap(p_ext, sim.model.mass, cfg.controller.max_inertial_number))
+        assert sim.run(steps) == steps
+        return sim
+
+    warnings = []
+    reference = run("serial", 0)
+    sim = run("persistent", phase)
+    assert sim.kernel == "serial" and len(warnings) == 1 and "timed out" in warnings[0]
+    assert "continuing from step 0 " in warnings[0]  # the chunk start: no rebuild completed
+    a, b = sim.state(), reference.state()
+    for key in ("position", "velocity", "angular_velocity", "box", "rate", "history_pairs",
+                "history_displacement"):
+        assert np.array_equal(getattr(a, key), getattr(b, key)), key
+    assert sim.step == reference.step == steps
+    assert sim.nl.rebuilds == reference.nl.rebuilds >= 2
+    assert np.array_equal(sim.stress_tensor(), reference.stress_tensor())
+    assert int(sim.nl.building[None]) == 0

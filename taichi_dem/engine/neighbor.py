@@ -71,6 +71,16 @@ def _cell(p, L, ncx, ncy):
 
 
 @ti.func
+def _meet(team: ti.template(), r, phase: ti.template()):
+    """The team's barrier round r after phase ``phase`` of NeighborList.rebuild_team; returns 1
+    if the team was aborted. A team whose ``abort_in_rebuild`` is that phase aborts there (the
+    tests' fault injection, compile time)."""
+    if ti.static(team.abort_in_rebuild == phase):
+        team.abort()
+    return team.sync(r)
+
+
+@ti.func
 def _wrap(c, nc):
     """Cell index c in [-1, nc] wrapped into [0, nc)."""
     return ti.select(c < 0, c + nc, ti.select(c >= nc, c - nc, c))
@@ -141,6 +151,8 @@ class NeighborList:
         self.box_ref = ti.Vector.field(2, fp, ())  # box at the last build, m
         self.disp_thr2 = ti.field(ti.f64, ())  # squared displacement allowed before rebuild, m^2
         self.npairs = ti.field(ti.i32, ())
+        self.team_code = ti.field(ti.i32, ())  # the code of a team rebuild, for all members
+        self.building = ti.field(ti.i32, ())  # 1 while a team rebuild is under way
         self.pb = PairBuffer(max(64, pair_capacity * n), fp)
         self.rebuilds = 0
         self.grows = 0
@@ -298,6 +310,116 @@ class NeighborList:
             ncx = ti.select(ncx < 3, 1, ncx)
             ncy = ti.select(ncy < 3, 1, ncy)
         return ti.Vector([ncx, ncy, ok])
+
+    @ti.func
+    def rebuild_team(self, team: ti.template(), t, r0, position: ti.template(),
+                     box: ti.template(), rate: ti.template(), slot_j: ti.template(), slots,
+                     pb: ti.template(), capacity):
+        """:meth:`rebuild_fused` run by member t of a persistent team (``engine/persistent.py``)
+        whose members all call it between the same two steps, starting at barrier round r0:
+        the same loops, each split over the members where its items are independent (the
+        copy of the previous list, the cells of the discs, each disc's partners, the compaction,
+        the history transfer), the order-dependent ones (the counting sort into cells, the
+        prefix sum, the j-list, the reference) on one member, so the same bits. Phases:
+
+        1. all: previous list kept, discs' cells, cells cleared  | barrier
+        2. member 0: counting sort into cells                    | barrier
+        3. all: partners of their discs into the scratch slots   | barrier
+        4. member 0: prefix sum, overflow test                   | barrier
+        5. all: compaction of their discs                        | barrier
+        6. member 0: j-list; the others (all if alone): history transfer, padding | barrier
+        7. member 0: reference positions, box, threshold
+
+        Returns (code, barrier rounds used, aborted). ``building`` is 1 from phase 1 until the
+        caller clears it after phase 7: a team aborted in between leaves the previous list in
+        ``old_start`` / ``old_j``, and :meth:`restore_previous` puts it back.
+        """
+        L = box[None]
+        g = self._grid(L)
+        ncx, ncy = g[0], g[1]
+        code = BAD_BOX
+        r = r0
+        aborted = 0
+        if g[2] == 1:  # every member reads the same box: all take this branch or none
+            if t == 0:
+                self.building[None] = 1
+            d = team.share(t, self.n)
+            o = team.share(t, self.npairs[None])
+            for k in range(o[0], o[1]):
+                pb.old_j[k] = pb.pair_j[k]
+                pb.old_xi[k] = pb.xi[k]
+            for i in range(d[0], d[1]):
+                self.old_start[i] = self.pair_start[i]
+                self.old_of_new[i] = i
+                self.cell_of[i] = _cell(position[i], L, ncx, ncy)
+            if t == team.size - 1:
+                self.old_start[self.n] = self.pair_start[self.n]
+            c = team.share(t, ncx * ncy + 1)
+            for k in range(c[0], c[1]):
+                self.cell_start[k] = 0
+                self.cell_cursor[k] = 0
+            aborted = _meet(team, r, 1)
+            r += 1
+            if aborted == 0:
+                if t == 0:
+                    self._sort_into_cells(self.n, ncx * ncy)
+                aborted = _meet(team, r, 2)
+                r += 1
+            if aborted == 0:
+                for i in range(d[0], d[1]):
+                    self.pair_start[i + 1] = self._partners(position, L, i, ncx, ncy, slot_j,
+                                                            slots)
+                aborted = _meet(team, r, 3)
+                r += 1
+            if aborted == 0:
+                if t == 0:
+                    got = self._count_to_start(self.n)
+                    self.team_code[None] = OVERFLOW
+                    if got[0] <= capacity and got[1] <= slots:
+                        self.npairs[None] = got[0]
+                        self.team_code[None] = REBUILT
+                aborted = _meet(team, r, 4)
+                r += 1
+                code = self.team_code[None]
+            if aborted == 0 and code == REBUILT:
+                for i in range(d[0], d[1]):
+                    self._compact(pb, i, slot_j, slots)
+                aborted = _meet(team, r, 5)
+                r += 1
+            if aborted == 0 and code == REBUILT:
+                if t == 0:
+                    self._build_jlist_f(pb)
+                helpers = ti.static(max(team.size - 1, 1))  # members doing the transfer
+                m = t - ti.static(min(team.size - 1, 1))  # t's place among them (or -1)
+                if m >= 0:
+                    for k in range(m * self.npairs[None] // helpers,
+                                   (m + 1) * self.npairs[None] // helpers):
+                        self._transfer_one(pb, k)
+                    if m == helpers - 1:
+                        self._pad(pb)
+                aborted = _meet(team, r, 6)
+                r += 1
+            if aborted == 0 and code == REBUILT and t == 0:
+                self._reset_reference_f(position, box, rate)
+        return ti.Vector([code, r - r0, aborted])
+
+    @ti.kernel
+    def restore_previous(self, pb: ti.template()):
+        """After a team aborted inside :meth:`rebuild_team`: the previous list whole again from
+        its copy (``old_start``, ``pb.old_j``; the caller restores the stretches), with its
+        padding and j-list, exactly as it was built."""
+        ti.loop_config(serialize=True)
+        for i in range(self.n + 1):
+            self.pair_start[i] = self.old_start[i]
+        self.npairs[None] = self.old_start[self.n]
+        ti.loop_config(serialize=True)
+        for i in range(self.n):
+            for k in range(self.old_start[i], self.old_start[i + 1]):
+                pb.pair_i[k] = i
+                pb.pair_j[k] = pb.old_j[k]
+        self._pad(pb)
+        self._build_jlist_f(pb)
+        self.building[None] = 0
 
     @ti.func
     def undo_overflowed(self):

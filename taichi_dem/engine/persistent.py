@@ -33,7 +33,8 @@ changed the pass), the first would wait forever. The persistent kernel therefore
    2 GHz core; a healthy wait is microseconds): the waiting member marks the team aborted (the
    counter jumps by ABORT), every member leaves at its next barrier, and the Simulation restores
    the team's last restore point (the chunk start, or the state right after the team's last
-   rebuild of the neighbour list, which member 0 keeps before the team meets again) and
+   rebuild of the neighbour list, which member 0 keeps before the team meets again; a team cut
+   short inside a rebuild gets the list of that point back, ``NeighborList.restore_previous``) and
    continues with the serial kernel, bitwise as if nothing had happened.
 
 Once the self-test passed, the members' pool threads are pinned to a CPU each (``affinity.py``:
@@ -78,9 +79,10 @@ class Team:
         self.done = ti.field(ti.i32, ())  # steps the team completed (member 0 writes it)
         self.worker = ti.field(ti.i32, self.size)  # worker thread of each member (self-test)
         self.spin_limit[None] = int(spin_limit)
-        # fault injection for the tests: the team aborts right after a rebuild inside it, as if
-        # a watchdog had fired there (compile time; off in runs)
-        self.abort_after_rebuild = False
+        # fault injection for the tests (compile time; 0, off, in runs): the team aborts inside
+        # a rebuild of the list, as if a watchdog had fired at the barrier after phase 1 ... 6
+        # of NeighborList.rebuild_team, or (7) right after the new restore point was kept
+        self.abort_in_rebuild = 0
 
     @ti.func
     def start(self):

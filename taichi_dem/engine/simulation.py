@@ -39,9 +39,9 @@ continues with the serial kernel). A chunk ends at its step count, when the neig
 be rebuilt with a sort, on an error, or (if asked) when the equilibrium criteria have held for a
 window. The rebuild (discs sorted by cell every ``numerics.sort_every`` rebuilds, tangential
 history carried across) that sorts is done at the start of the next chunk; the serial and the
-persistent kernels do a rebuild that does not sort inside the chunk (the persistent kernel on
-member 0 while the team waits), in one fused function (``NeighborList.rebuild_fused``: the same
-loops, so the same bits), which saves the return to Python, the chunk start and ~10 kernel
+persistent kernels do a rebuild that does not sort inside the chunk, in one fused function
+(``NeighborList.rebuild_fused``; on the team ``NeighborList.rebuild_team``, its loops split over
+the members where their items are independent: the same loops, so the same bits), which saves the return to Python, the chunk start and ~10 kernel
 launches per rebuild (a loose sample rebuilds every ~40 steps). All three kernels give bitwise identical results on the CPU, on any thread count:
 every quantity has one expression and every sum one order.
 
@@ -580,6 +580,8 @@ class Simulation:
     def _leave_team(self):
         """A team member's watchdog fired (engine/persistent.py): back to the team's last
         restore point, and the serial kernel from now on (the same bits)."""
+        if self.nl.building[None]:  # cut short inside a rebuild: the list of the restore point
+            self.nl.restore_previous(self.nl.pb)
         self._restore_team_point(self.nl.pb)
         self.kernel = "serial"
         self._warn(f"warning: a barrier of the persistent kernel timed out (a team member did not "
@@ -911,9 +913,9 @@ class Simulation:
         """The serial kernel's steps on a team of threads (``engine/persistent.py``): member t
         kicks, drifts and gathers its slice of the discs and computes its slice of the pair
         blocks; the team's barrier separates the phases; member 0 updates the box and does the
-        end of step, and the rebuilds that do not sort (at most ``free``, as the serial kernel:
-        the same function between the same steps), after which it keeps a new restore point
-        for the fallback. Same expressions and sums as the serial kernel: the same bits.
+        end of step. The rebuilds that do not sort (at most ``free``, as the serial kernel,
+        between the same steps) run on the whole team (``NeighborList.rebuild_team``), after
+        which member 0 keeps a new restore point for the fallback. Same expressions and sums as the serial kernel: the same bits.
         ``clock``: the stamp buffer of the phase clock (``engine/phase_clock.py``; 0 and not
         compiled in without one). Returns (steps done, inline rebuilds, last rebuild code)."""
         team = self.team
@@ -967,21 +969,26 @@ class Simulation:
                     # the next barrier (nobody writes them before the next step's kick_check)
                     stop = self._stop[None]
                     if stop == STOP_REBUILD and inline < free and done < max_steps:
-                        if t == 0:  # alone, while the others wait at the barrier
-                            code = self.nl.rebuild_fused(self.position, self.box, self.rate,
-                                                         slot_j, slots, pb, capacity)
+                        got = self.nl.rebuild_team(team, t, r, self.position, self.box,
+                                                   self.rate, slot_j, slots, pb, capacity)
+                        r += got[1]
+                        if got[2] != 0:  # aborted inside: the caller restores the old list
+                            break
+                        code = got[0]
+                        if t == 0:
                             self._team_code[None] = code
                             if code == REBUILT:
                                 self._copy_restore_point(pb, True)
                                 self._team_inline[None] += 1
-                                if ti.static(team.abort_after_rebuild):
+                                if ti.static(team.abort_in_rebuild == 7):
                                     team.abort()
-                            else:  # OVERFLOW: the list stays the one of the restore point,
-                                self.nl.undo_overflowed()  # the caller grows the buffers
+                            elif code == OVERFLOW:  # the list stays the one of the restore
+                                self.nl.undo_overflowed()  # point; the caller grows the buffers
+                            self.nl.building[None] = 0  # the list matches the restore point
                         if team.sync(r) != 0:
                             break
                         r += 1
-                        if self._team_code[None] == REBUILT:
+                        if code == REBUILT:
                             inline += 1
                             stop = 0
                             if t == 0:
