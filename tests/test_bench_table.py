@@ -122,3 +122,28 @@ def test_phases_table(tmp_path):
     lines = [line for line in text.splitlines() if line.startswith("| 9,000")]
     assert [line.split(" | ")[1:3] for line in lines] == [["1", "0"], ["2", "0"], ["2", "1"]]
     assert lines[0] == "| 9,000 | 1 | 0 | 1.0 | 1.0 | 234.3 | 1.0 | 1.0 | 1.0 | 1.0 | 1.0 | 300.0 | 330.0 |"
+
+
+def test_runs_table_from_load_step_rows(tmp_path):
+    def run(name, walls, steps=(100, 50)):
+        rows = [{"index": k, "steps": s, "wall_s": w, "e": 1.0}
+                for k, (s, w) in enumerate(zip(steps, walls))]
+        return _write(tmp_path / name, rows, banner=False)
+    a = run("serial-1.jsonl", [30.0, 12.0])
+    b = run("persistent-2.jsonl", [20.0, 8.0])
+    text = bench_table.tables(bench_table.read_rows([a, b]), "runs")
+    lines = [line for line in text.splitlines() if line.startswith("| ")]
+    assert lines[0] == ("| load step | steps | same steps | wall (s), serial-1 | "
+                        "wall (s), persistent-2 | serial-1 / persistent-2 |")
+    assert lines[1:] == ["| 1 | 100 | yes | 30.0 | 20.0 | 1.50 |",
+                         "| 2 | 50 | yes | 12.0 | 8.0 | 1.50 |",
+                         "| all | 150 | yes | 42.0 | 28.0 | 1.50 |"]
+    c = run("other.jsonl", [20.0, 8.0], steps=(100, 51))
+    assert "| 2 | 50 | no |" in bench_table.tables(bench_table.read_rows([a, c]), "runs")
+    d = run("short.jsonl", [20.0])
+    with pytest.raises(ValueError, match="different numbers of load steps"):
+        bench_table.runs_table(bench_table.read_rows([a, d]))
+    # engine rows alone have no load steps
+    e = _write(tmp_path / "e.jsonl", [_engine(1000, 1, "serial", 1e6)])
+    with pytest.raises(ValueError, match="no runs rows"):
+        bench_table.tables(bench_table.read_rows([e]), "runs")

@@ -10,6 +10,8 @@ the start of a real run against the step cost model and the run-time estimate. L
 (``bench --what lammps``) give one line per bench invocation: our fastest kernel on each thread
 count beside LAMMPS on as many MPI ranks, and how far the two codes' forces on the same state
 are apart. Phase rows (``bench --what phases``) give where each team member's step goes.
+Load-step rows of whole runs (``taichi-dem summary RUN.h5 --json``, a file per run) give the
+runs end to end: a line per load step with each run's wall time and the first run's over it.
 ``--table`` picks one kind (engine rows saved with LAMMPS rows repeat an N per
 invocation, so their engine table would keep only the last).
 """
@@ -24,7 +26,7 @@ import sys
 from taichi_dem.tools.markdown import table as markdown_table
 
 ORDER = ("serial", "persistent", "parallel")
-KINDS = ("engine", "estimate", "lammps", "phases")
+KINDS = ("engine", "estimate", "lammps", "phases", "runs")
 
 
 def read_rows(paths) -> list[dict]:
@@ -150,6 +152,41 @@ def phases_table(rows: list[dict]) -> str:
     return markdown_table(head, lines)
 
 
+def _is_load_step(row: dict) -> bool:
+    return "what" not in row and {"index", "steps", "wall_s"} <= row.keys()
+
+
+def runs_table(rows: list[dict]) -> str:
+    """Markdown: runs end to end from their load-step rows (``taichi-dem summary RUN --json``,
+    one file a run): a line per load step and a total, with the steps of the first run, whether
+    every run took the same steps, each run's wall seconds and the first run's wall over it."""
+    runs: dict[str, list[dict]] = {}
+    for r in rows:
+        if _is_load_step(r):
+            runs.setdefault(r["source"], []).append(r)
+    names = list(runs)
+    first = runs[names[0]]
+    label = {name: name.removesuffix(".jsonl") for name in names}
+    if any(len(runs[name]) != len(first) for name in names):
+        raise ValueError("runs table: the runs have different numbers of load steps "
+                         + str({name: len(runs[name]) for name in names}))
+    head = (["load step", "steps", "same steps"] + [f"wall (s), {label[name]}" for name in names]
+            + [f"{label[names[0]]} / {label[name]}" for name in names[1:]])
+    lines = []
+    for k in range(len(first) + 1):
+        if k < len(first):
+            steps = [runs[name][k]["steps"] for name in names]
+            walls = [runs[name][k]["wall_s"] for name in names]
+            step = str(first[k]["index"] + 1)
+        else:
+            steps = [sum(r["steps"] for r in runs[name]) for name in names]
+            walls = [sum(r["wall_s"] for r in runs[name]) for name in names]
+            step = "all"
+        lines.append([step, f"{steps[0]:,}", "yes" if len(set(steps)) == 1 else "no"]
+                     + [f"{w:.1f}" for w in walls] + [f"{walls[0] / w:.2f}" for w in walls[1:]])
+    return markdown_table(head, lines)
+
+
 def tables(rows: list[dict], kind: str | None = None) -> str:
     """Every table the rows hold (or those of ``kind``: engine, estimate, lammps), each under a
     heading line."""
@@ -168,8 +205,12 @@ def tables(rows: list[dict], kind: str | None = None) -> str:
     if kind in (None, "phases") and any(r.get("what") == "phases" for r in rows):
         out.append("where the persistent kernel's step goes (us a step; a wait is the barrier "
                    "after the phase before it)\n\n" + phases_table(rows))
+    if kind in (None, "runs") and any(_is_load_step(r) for r in rows):
+        out.append("runs end to end (wall seconds of each load step; steps of the first run)\n\n"
+                   + runs_table(rows))
     if not out:
-        raise ValueError(f"no {kind or 'engine, estimate, lammps or phases'} rows in the files")
+        raise ValueError(f"no {kind or 'engine, estimate, lammps, phases or load-step'} rows in "
+                         "the files")
     return "\n".join(out)  # each table ends in a newline
 
 
