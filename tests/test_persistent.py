@@ -157,73 +157,67 @@ def test_run_with_arch_cuda_stops_before_anything_is_written(tmp_path):
     assert not out.exists() or list(out.iterdir()) == []  # no run file, no log
 
 
-def test_a_rebuild_inside_the_team_is_a_restore_point_the_fallback_keeps():
+INJECT_STEPS = 600
+INJECT_CFG = config.Config().replace(backend={"kernel": "serial", "threads": 1},
+                                     numerics={"chunk": 10_000, "sort_every": 1000})
+
+
+def injected_run(kernel, inject=0, warn=lambda *a: None):
+    """INJECT_STEPS steps of the dense scene under the servo with ``kernel`` in one chunk (the
+    rebuilds after the first inside the kernel calls), its team aborting where ``inject`` says
+    (Team.abort_in_rebuild; 0: nowhere)."""
+    sim = Simulation(INJECT_CFG.replace(backend={"kernel": kernel}), *dense(), warn=warn)
+    if inject:
+        sim.team.abort_in_rebuild = inject
+    p_ext = 0.1 * sim.model.pressure_scale
+    sim.set_servo(p_ext, rate_cap(p_ext, sim.model.mass, INJECT_CFG.controller.max_inertial_number))
+    assert sim.run(INJECT_STEPS) == INJECT_STEPS
+    return sim
+
+
+def assert_same_end(sim, reference):
+    """The two runs ended bitwise in the same state, step, stress and rebuild count."""
+    a, b = sim.state(), reference.state()
+    for key in ("position", "velocity", "angular_velocity", "box", "rate", "history_pairs",
+                "history_displacement"):
+        assert np.array_equal(getattr(a, key), getattr(b, key)), key
+    assert sim.step == reference.step == INJECT_STEPS
+    assert sim.nl.rebuilds == reference.nl.rebuilds
+    assert np.array_equal(sim.stress_tensor(), reference.stress_tensor())
+
+
+@pytest.fixture(scope="module")
+def serial_reference():
+    return injected_run("serial")
+
+
+def test_a_rebuild_inside_the_team_is_a_restore_point_the_fallback_keeps(serial_reference):
     """The team rebuilds the list inside its call (as the serial kernel does) and keeps a new
     restore point after it: a watchdog firing after such a rebuild (injected right after the
     first one) restores that point, not the chunk start, and the serial kernel continues bitwise
     as if the team had never stopped, counting the steps and the rebuild done before it."""
-    steps = 600
-    cfg = config.Config().replace(backend={"kernel": "serial", "threads": 1},
-                                  numerics={"chunk": 10_000, "sort_every": 1000})
-
-    def run(kernel, inject):
-        sim = Simulation(cfg.replace(backend={"kernel": kernel}), *dense(), warn=warnings.append)
-        if inject:
-            sim.team.abort_in_rebuild = 7
-        p_ext = 0.1 * sim.model.pressure_scale
-        sim.set_servo(p_ext, rate_cap(p_ext, sim.model.mass, cfg.controller.max_inertial_number))
-        assert sim.run(steps) == steps
-        return sim
-
     warnings = []
-    reference = run("serial", False)
-    clean = run("persistent", False)
+    clean = injected_run("persistent", warn=warnings.append)
     assert clean.kernel == "persistent" and not warnings
-    assert clean.nl.rebuilds == reference.nl.rebuilds >= 3  # all but the first inside the calls
-    sim = run("persistent", True)
+    assert clean.nl.rebuilds == serial_reference.nl.rebuilds >= 3  # all but the first inside
+    sim = injected_run("persistent", 7, warnings.append)
     assert sim.kernel == "serial" and len(warnings) == 1 and "timed out" in warnings[0]
     restored_at = int(warnings[0].split("continuing from step ")[1].split()[0])
-    assert 0 < restored_at < steps  # the point after the rebuild, not the chunk start (step 0)
+    assert 0 < restored_at < INJECT_STEPS  # the point after the rebuild, not the chunk start
     for other in (clean, sim):
-        a, b = other.state(), reference.state()
-        for key in ("position", "velocity", "angular_velocity", "box", "rate", "history_pairs",
-                    "history_displacement"):
-            assert np.array_equal(getattr(a, key), getattr(b, key)), key
-        assert other.step == reference.step == steps
-        assert other.nl.rebuilds == reference.nl.rebuilds
-        assert np.array_equal(other.stress_tensor(), reference.stress_tensor())
+        assert_same_end(other, serial_reference)
 
 
 @pytest.mark.parametrize("phase", [1, 3, 5, 6])
-def test_a_team_cut_short_inside_a_rebuild_gets_the_previous_list_back(phase):
+def test_a_team_cut_short_inside_a_rebuild_gets_the_previous_list_back(serial_reference, phase):
     """A watchdog firing at a barrier inside the team's rebuild (after phase 1: the previous
     list copied; 3: the partners counted; 5: the pairs rewritten; 6: the history moved and the
     j-list rebuilt, NeighborList.rebuild_team) leaves a half-built list: the fallback puts the
     list of the restore point back (NeighborList.restore_previous) and the serial kernel ends
     bitwise where the serial kernel alone does, with the same rebuilds."""
-    steps = 400
-    cfg = config.Config().replace(backend={"kernel": "serial", "threads": 1},
-                                  numerics={"chunk": 10_000, "sort_every": 1000})
-
-    def run(kernel, inject):
-        sim = Simulation(cfg.replace(backend={"kernel": kernel}), *dense(), warn=warnings.append)
-        if inject:
-            sim.team.abort_in_rebuild = inject
-        p_ext = 0.1 * sim.model.pressure_scale
-        sim.set_servo(p_ext, rate_cap(p_ext, sim.model.mass, cfg.controller.max_inertial_number))
-        assert sim.run(steps) == steps
-        return sim
-
     warnings = []
-    reference = run("serial", 0)
-    sim = run("persistent", phase)
+    sim = injected_run("persistent", phase, warnings.append)
     assert sim.kernel == "serial" and len(warnings) == 1 and "timed out" in warnings[0]
     assert "continuing from step 0 " in warnings[0]  # the chunk start: no rebuild completed
-    a, b = sim.state(), reference.state()
-    for key in ("position", "velocity", "angular_velocity", "box", "rate", "history_pairs",
-                "history_displacement"):
-        assert np.array_equal(getattr(a, key), getattr(b, key)), key
-    assert sim.step == reference.step == steps
-    assert sim.nl.rebuilds == reference.nl.rebuilds >= 2
-    assert np.array_equal(sim.stress_tensor(), reference.stress_tensor())
+    assert_same_end(sim, serial_reference)
     assert int(sim.nl.building[None]) == 0
