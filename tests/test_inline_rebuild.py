@@ -4,7 +4,9 @@ steps, instead of at the start of the next chunk from Python. It must change not
 gas compressed by the servo (a rebuild every few tens of steps, the pair buffer growing as the
 box shrinks, discs sorted every few rebuilds) gives bitwise the same trajectory, tangential
 history, stress and rebuild count with chunks of 150 steps (inline rebuilds, one overflowing) as
-with chunks of one step (every rebuild from Python, the multi-kernel build)."""
+with chunks of one step (every rebuild from Python, the multi-kernel build). The persistent
+kernel's inline rebuilds (on its team, ``rebuild_team``; a team of one here) are held to the same
+reference."""
 
 import math
 
@@ -30,10 +32,12 @@ def loose_gas(seed=5):
     return np.mod(g + rng.normal(0, 0.3 * R, (N, 2)), box), box, rng.normal(0, 5e-4, (N, 2))
 
 
-def compress(chunk):
+def compress(chunk, kernel="serial"):
     cfg = config.Config().replace(numerics={"chunk": chunk, "sort_every": 3, "pair_capacity": 1},
-                                  controller={"max_inertial_number": 1e-1})
+                                  controller={"max_inertial_number": 1e-1},
+                                  backend={"kernel": kernel})
     sim = Simulation(cfg, *loose_gas(), warn=lambda *a: None)
+    assert sim.kernel == kernel
     calls = []
     python_rebuild = sim._rebuild
     sim._rebuild = lambda *a, **k: (calls.append(1), python_rebuild(*a, **k))[1]
@@ -53,8 +57,13 @@ def compress(chunk):
 
 
 @pytest.fixture(scope="module")
-def both():
-    return compress(150), compress(1)
+def reference():
+    return compress(1)
+
+
+@pytest.fixture(scope="module", params=["serial", "persistent"])
+def both(request, reference):
+    return compress(150, request.param), reference
 
 
 def test_inline_rebuilds_happen_and_grow_the_buffer(both):
@@ -81,14 +90,16 @@ def test_an_inline_rebuild_overflowed(both):
     assert sim.overflowed_inline >= 1  # the OVERFLOW path of the kernel was taken
 
 
-def test_a_box_shrunk_below_two_list_radii_stops_with_its_name():
+@pytest.mark.parametrize("kernel", ["serial", "persistent"])
+def test_a_box_shrunk_below_two_list_radii_stops_with_its_name(kernel):
     """The box compressed below 2 r_list inside a chunk: the inline rebuild refuses it (BAD_BOX)
     and the run stops naming the box, from the next chunk's rebuild."""
-    cfg = config.Config().replace(system={"n": 2}, numerics={"chunk": 50})
+    cfg = config.Config().replace(system={"n": 2}, numerics={"chunk": 50},
+                                  backend={"kernel": kernel})
     r_list = build_model(cfg, warn=lambda *a: None).r_list  # cut-off plus skin, m
     sim = Simulation(cfg, np.array([[0.25, 0.5], [0.75, 0.5]]) * 2.3 * r_list,
                      np.array([2.3, 2.3]) * r_list, warn=lambda *a: None)
-    assert sim.kernel == "serial"
+    assert sim.kernel == kernel
     sim.set_rate(np.array([-2e-3, -2e-3]) / sim.dt)
     with pytest.raises(ValueError, match=r"smaller than 2 r_list = 3\.2e-08 m"):
         sim.run(2000)
