@@ -41,9 +41,10 @@ window. The rebuild (discs sorted by cell every ``numerics.sort_every`` rebuilds
 history carried across) that sorts is done at the start of the next chunk; the serial and the
 persistent kernels do a rebuild that does not sort inside the chunk, in one fused function
 (``NeighborList.rebuild_fused``; on the team ``NeighborList.rebuild_team``, its loops split over
-the members where their items are independent: the same loops, so the same bits), which saves the return to Python, the chunk start and ~10 kernel
-launches per rebuild (a loose sample rebuilds every ~40 steps). All three kernels give bitwise identical results on the CPU, on any thread count:
-every quantity has one expression and every sum one order.
+the members where their items are independent: the same loops, so the same bits), which saves
+the return to Python, the chunk start and ~10 kernel launches per rebuild (a loose sample
+rebuilds every ~40 steps). All three kernels give bitwise identical results on the CPU, on any
+thread count: every quantity has one expression and every sum one order.
 
 This module is over 500 lines: it is one ``@ti.data_oriented`` class whose step kernels, state
 transfer and measurements all work on the same fields.
@@ -915,7 +916,8 @@ class Simulation:
         blocks; the team's barrier separates the phases; member 0 updates the box and does the
         end of step. The rebuilds that do not sort (at most ``free``, as the serial kernel,
         between the same steps) run on the whole team (``NeighborList.rebuild_team``), after
-        which member 0 keeps a new restore point for the fallback. Same expressions and sums as the serial kernel: the same bits.
+        which member 0 keeps a new restore point for the fallback. Same expressions and sums as
+        the serial kernel: the same bits.
         ``clock``: the stamp buffer of the phase clock (``engine/phase_clock.py``; 0 and not
         compiled in without one). Returns (steps done, inline rebuilds, last rebuild code)."""
         team = self.team
