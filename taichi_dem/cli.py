@@ -62,6 +62,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=_count(1), default=2000, help="timed steps per measurement")
     b.add_argument("--relax", type=_count(0), default=20000,
                    help="untimed relaxation steps of the scene")
+    b.add_argument("--scene", choices=["dense", "loose"], default="dense",
+                   help="engine and phases: the relaxed dense packing or the loose start of an "
+                   "oedometer run (tools/scenes.py)")
     b.add_argument("--json", action="store_true", help="one JSON object per measurement")
     b.add_argument("--arch", default="cpu")
     b.add_argument("--kernel", choices=["auto", "serial", "parallel", "persistent", "all"],

@@ -43,6 +43,18 @@ def test_engine_rows_for_every_kernel_and_thread_count():
         assert r["commit"] is None or re.fullmatch(r"[0-9a-f]{7,40}(\+dirty)?", r["commit"])
 
 
+def test_engine_rows_of_the_loose_scene_and_where_it_is_refused(capsys):
+    (r,) = _rows(["--n", "150", "--steps", "20", "--relax", "100", "--threads", "1",
+                  "--kernel", "serial", "--scene", "loose"])
+    assert r["scene"] == "loose" and r["n"] == 150 and r["particle_steps_per_s"] > 0
+    assert r["packing_fraction"] < 0.3  # the loose start, not the dense packing (~0.84)
+    from taichi_dem.cli import main
+
+    for flags in (["--what", "lammps"], ["--calibrate", "x.json"]):
+        assert main(["bench", "--n", "100", "--scene", "loose", *flags]) == 2  # before compute
+        assert "--scene loose is for --what engine or phases" in capsys.readouterr().err
+
+
 def test_estimate_rows():
     rows = _rows(["--what", "estimate", "--n", "150", "--steps", "50", "--threads", "1",
                   "--kernel", "serial"])

@@ -21,6 +21,8 @@ the code measured: :func:`source_version`).
   runs (:func:`check_estimate`) at each N.
 * ``--what phases``: where the persistent kernel's step goes, per team member and phase
   (:func:`bench_phases`, CPU only).
+* ``--scene loose`` (engine and phases): the loose start of an oedometer run instead of
+  the dense packing (:mod:`taichi_dem.tools.scenes`).
 """
 
 from __future__ import annotations
@@ -300,6 +302,9 @@ def bench_command(args) -> int:
     if what == "phases" and (args.arch != "cpu" or args.kernel not in ("auto", "persistent")):
         raise ValueError(f"--what phases times the persistent kernel on the CPU (--arch "
                          f"{args.arch}, --kernel {args.kernel}: leave both out)")
+    if args.scene != "dense" and (what not in ("engine", "phases") or args.calibrate is not None):
+        raise ValueError(f"--scene {args.scene} is for --what engine or phases (--calibrate times "
+                         f"both scenes; the LAMMPS rows compare the dense one)")
     stamp = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": source_version()}
 
     def emit(rows):
@@ -314,16 +319,17 @@ def bench_command(args) -> int:
     elif what in ("engine", "all", "lammps"):
         for n in sizes:
             steps, relax = scaled_steps(n, args.steps, args.relax) if args.scaling else (args.steps, args.relax)
-            relaxed = relaxed_scene(n, relax, args.arch, threads=threads[0])
+            relaxed = relaxed_scene(n, relax, args.arch, threads=threads[0], scene=args.scene)
             state = relaxed.state()
             emit(bench_engine(state, threads, steps, arch=args.arch, kernels=kernels,
-                              reuse=(relaxed, threads[0])))
+                              scene=args.scene, reuse=(relaxed, threads[0])))
             if what == "lammps":
                 emit(bench_lammps(state, ranks=threads, steps=steps))
     if what == "phases":
         for n in sizes:
-            state = relaxed_scene(n, args.relax, "cpu", threads=threads[0]).state()
-            emit(bench_phases(state, threads, args.steps))
+            state = relaxed_scene(n, args.relax, "cpu", threads=threads[0],
+                                  scene=args.scene).state()
+            emit(bench_phases(state, threads, args.steps, scene=args.scene))
     if what == "estimate":
         for n in sizes:
             emit([check_estimate(n, th, k, args.steps, args.arch) for th in threads for k in kernels])
