@@ -944,10 +944,12 @@ class Simulation:
                     if t == 0:  # nobody reads the box again before the next barrier
                         self.box[None] = L
                     rate = self.rate[None]
-                    b = team.share(t, (self.nl.npairs[None] + LANES - 1) // LANES)
-                    # from block 0, not b[0]: a loop index that starts at a runtime offset made
-                    # the pair block 1.3-2x slower (measured; the 8-lane loads are not vectorised)
-                    for blk in range(b[1]):
+                    blocks = (self.nl.npairs[None] + LANES - 1) // LANES
+                    b = team.share(t, blocks)
+                    # the loop from block 0 (not b[0]) to min(b[1], blocks) (not b[1]): with a
+                    # runtime start, or an end LLVM cannot bound by the block count, the pair
+                    # block ran 1.7-2x slower (its 8-lane loads not vectorised; measured)
+                    for blk in range(ti.min(b[1], blocks)):
                         if blk >= b[0]:
                             self._pair_block(pb, blk * LANES, self.dt, L, rate)
                     self._stamp(clock, t, done, 3)
