@@ -84,24 +84,30 @@ def test_auto_rule_takes_another_kernel_only_at_the_margin():
     loose, dense = cost.PAIRS_PER_DISC["loose"], cost.PAIRS_PER_DISC["dense"]
     serial = (1e-5, 4e-8, 2e-8)
 
-    def gain(c, n):  # the smallest predicted speed-up over serial, loose or dense
-        s = cost.StepCost(*serial)
-        return min(s.seconds(n, p * n) / c.seconds(n, p * n) for p in (loose, dense))
+    def gain(c, n, ppd):  # the predicted speed-up over serial at ppd listed pairs per disc
+        return cost.StepCost(*serial).seconds(n, ppd * n) / c.seconds(n, ppd * n)
 
     # persistent at half the serial cost per disc, a larger overhead: serial for small N, then
-    # persistent from where it is AUTO_MARGIN times faster in both scenes, never before
+    # persistent from where it is AUTO_MARGIN times faster dense and no slower loose, never before
     m = _model(serial_1=serial, serial_2=serial, persistent_2=(2e-4, 2e-8, 1e-8))
     p = m.costs[("persistent", 2)]
     picks = {n: cost.auto_kernel(m, 2, n) for n in range(100, 60001, 100)}
     first = min(n for n, k in picks.items() if k == "persistent")
     assert all(k == "serial" for n, k in picks.items() if n < first)
     assert all(k == "persistent" for n, k in picks.items() if n >= first)
-    assert gain(p, first) >= cost.AUTO_MARGIN > gain(p, first - 100)
-    # faster in the dense scene only (its pair loop cheaper, its discs dearer): serial
-    m = _model(serial_1=serial, serial_2=serial, persistent_2=(1e-5, 4.4e-8, 4e-9))
-    assert cost.StepCost(*serial).seconds(9000, dense * 9000) > \
-        cost.AUTO_MARGIN * m.costs[("persistent", 2)].seconds(9000, dense * 9000)
+    assert gain(p, first, dense) >= cost.AUTO_MARGIN > gain(p, first - 100, dense)
+    assert gain(p, first, loose) >= 1.0
+    # AUTO_MARGIN times faster dense but slower loose (its pair loop cheaper, its discs dearer):
+    # serial
+    m = _model(serial_1=serial, serial_2=serial, persistent_2=(1e-5, 6.2e-8, 1e-9))
+    p = m.costs[("persistent", 2)]
+    assert gain(p, 9000, dense) > cost.AUTO_MARGIN and gain(p, 9000, loose) < 1.0
     assert cost.auto_kernel(m, 2, 9000) == "serial"
+    # AUTO_MARGIN times faster dense, faster loose but by less than the margin: persistent
+    m = _model(serial_1=serial, serial_2=serial, persistent_2=(1e-5, 4.4e-8, 4e-9))
+    p = m.costs[("persistent", 2)]
+    assert gain(p, 9000, dense) > cost.AUTO_MARGIN > gain(p, 9000, loose) > 1.0
+    assert cost.auto_kernel(m, 2, 9000) == "persistent"
     # one thread: never the persistent kernel, whatever its fit says
     m1 = _model(serial_1=serial, persistent_1=(0.0, 1e-9, 1e-9))
     assert cost.auto_kernel(m1, 1, 10**6) == "serial"
@@ -188,6 +194,21 @@ def test_calibrate_writes_a_model_the_estimate_reads(tmp_path, monkeypatch):
     assert set(model.costs) == {("serial", 1)} and "CPUs" in model.measured_on
     est = estimate_run(config.Config().replace(system={"n": 120}), cost_model=model)
     assert est["seconds"] > 0
+
+
+def test_auto_under_the_calibration_of_the_pair_loop_fix():
+    """The calibration of the development machine at 24fd603 (committed rows, refitted): auto
+    takes the persistent kernel on 2 threads from a few thousand discs (measured there against
+    the serial kernel on one: 1.57 and 1.73x dense at 4000 and 16,000 discs, 1.03x at 64,000;
+    1.01-1.29x loose), never on one thread, and the serial kernel at 250 and 1000 discs (the
+    persistent kernel 0.74-1.08x measured)."""
+    path = Path(__file__).parent.parent / "results" / "bench" / "calibrate-2026-12-22-24fd603.jsonl"
+    rows = [r for r in read_rows([path]) if r["what"] == "engine"]
+    assert len(rows) == 60
+    model = cost.fit(rows, "refit")
+    assert [cost.auto_kernel(model, 2, n) for n in (250, 1000, 4000, 9000, 16000, 64000)] == \
+        ["serial", "serial"] + ["persistent"] * 4
+    assert all(cost.auto_kernel(model, 1, n) == "serial" for n in (250, 9000, 64000))
 
 
 def test_the_shipped_default_is_the_fit_of_the_committed_rows():

@@ -18,8 +18,8 @@ replaces it on the machine that wrote it (:func:`load`).
 ``backend.kernel = "auto"`` (:func:`step_kernel`) follows the machine's model (the calibration
 file if there is one, else DEFAULT; :func:`auto_kernel`): on a CPU, the serial kernel unless the
 persistent kernel (on >= 2 threads) or the parallel kernel is predicted at least
-:data:`AUTO_MARGIN` times faster at a loose and at a dense packing's listed pairs, within the N
-the model was fitted on; another arch -> parallel.
+:data:`AUTO_MARGIN` times faster at a dense packing's listed pairs and no slower at a loose
+one's, from the smallest N the model was fitted on; another arch -> parallel.
 The kernels give bitwise the same results on the CPU, so the choice changes the speed only.
 
 No Taichi here: the protocol's run-time estimate imports this module.
@@ -110,8 +110,9 @@ DEFAULT = CostModel({
                 "development machine; `taichi-dem bench --calibrate` fits this one)"),
     fitted_n=(250, 64000))
 
-# A kernel other than the serial one is chosen by auto only if predicted this many times faster:
-# the fit's timings scatter by +-20-30 % (above), and a smaller predicted gain is not a gain.
+# A kernel other than the serial one is chosen by auto only if predicted this many times faster
+# at a dense packing (and no slower at a loose one, :func:`auto_kernel`): the fit's timings
+# scatter by +-20-30 % (above), and a smaller predicted gain is not a gain.
 AUTO_MARGIN = 1.25
 
 
@@ -168,28 +169,32 @@ def fit(rows: list[dict], measured_on: str) -> CostModel:
 def auto_kernel(model: CostModel, threads: int, n: int) -> str:
     """The step kernel ``auto`` runs on a CPU with ``threads`` threads for ``n`` discs under
     ``model``: "serial" unless "persistent" (measured on >= 2 threads) or "parallel" is predicted
-    at least :data:`AUTO_MARGIN` times faster at both the loose and the dense packing's listed
-    pairs (:data:`PAIRS_PER_DISC`: a run goes through both; the cheaper of the two kernels if
-    both are); "serial" below the smallest N the model was fitted on (not extrapolated there:
-    at the start of real runs of N = 60 and 100 the persistent kernel on 2 threads took 38 and
-    16 us a step, its fit 8 and 11, the serial kernel on one 10 and 12) and where the serial
-    kernel was never measured."""
+    at least :data:`AUTO_MARGIN` times faster at the dense packing's listed pairs and no slower
+    at the loose one's (:data:`PAIRS_PER_DISC`; the larger gain at the dense packing if both
+    are). A run goes through both, but the loose bench scene (the first 500 steps of a run) is
+    not where a run spends its time: the paper's case at N = 9000 ran 1.64x as fast end to end
+    on the persistent kernel on 2 threads, 1.77x in its first load step (the compaction from the
+    loose start), where the bench scenes gave 1.0-1.3x loose and 1.6-1.7x dense at 4000-16,000
+    discs (README, "Engine benchmark"). "serial" below the smallest N the model was fitted on
+    (not extrapolated there: at the start of real runs of N = 60 and 100 the persistent kernel
+    on 2 threads took 38 and 16 us a step, its fit 8 and 11, the serial kernel on one 10 and 12)
+    and where the serial kernel was never measured."""
     serial = model.step_cost("serial", threads)
     if serial is None or (model.fitted_n is not None and n < model.fitted_n[0]):
         return "serial"
 
-    def worst_gain(c: StepCost) -> float:  # the smallest predicted speed-up over serial
-        return min(serial[0].seconds(n, ppd * n) / c.seconds(n, ppd * n)
-                   for ppd in PAIRS_PER_DISC.values())
+    def gain(c: StepCost, scene: str) -> float:  # predicted speed-up over serial
+        pairs = PAIRS_PER_DISC[scene] * n
+        return serial[0].seconds(n, pairs) / c.seconds(n, pairs)
 
     best, best_gain = "serial", AUTO_MARGIN
     for kernel in ("persistent", "parallel"):
         found = model.step_cost(kernel, threads)
         if found is None or (kernel == "persistent" and found[1] < 2):
             continue
-        gain = worst_gain(found[0])
-        if gain >= best_gain:
-            best, best_gain = kernel, gain
+        dense = gain(found[0], "dense")
+        if dense >= best_gain and gain(found[0], "loose") >= 1.0:
+            best, best_gain = kernel, dense
     return best
 
 
