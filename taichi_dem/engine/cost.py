@@ -170,12 +170,12 @@ def auto_kernel(model: CostModel, threads: int, n: int) -> str:
     """The step kernel ``auto`` runs on a CPU with ``threads`` threads for ``n`` discs under
     ``model``: "serial" unless "persistent" (measured on >= 2 threads) or "parallel" is predicted
     at least :data:`AUTO_MARGIN` times faster at the dense packing's listed pairs and no slower
-    at the loose one's (:data:`PAIRS_PER_DISC`; the larger gain at the dense packing if both
-    are). A run goes through both, but the loose bench scene (the first 500 steps of a run) is
-    not where a run spends its time: the paper's case at N = 9000 ran 1.64x as fast end to end
-    on the persistent kernel on 2 threads, 1.77x in its first load step (the compaction from the
-    loose start), where the bench scenes gave 1.0-1.3x loose and 1.6-1.7x dense at 4000-16,000
-    discs (README, "Engine benchmark"). "serial" below the smallest N the model was fitted on
+    at the loose one's (:data:`PAIRS_PER_DISC`; of two kernels that both pass, the one with the
+    larger gain at the dense packing). A run goes through both, but the loose bench scene (the
+    first 500 steps of a run) is not where a run spends its time: the paper's case at N = 9000
+    ran 1.64x as fast end to end on the persistent kernel on 2 threads, 1.77x in its first load
+    step (the compaction from the loose start), where the bench scenes gave 1.0-1.2x loose and
+    1.6-1.7x dense at 4000 and 16,000 discs (README, "Engine benchmark"). "serial" below the smallest N the model was fitted on
     (not extrapolated there: at the start of real runs of N = 60 and 100 the persistent kernel
     on 2 threads took 38 and 16 us a step, its fit 8 and 11, the serial kernel on one 10 and 12)
     and where the serial kernel was never measured."""
