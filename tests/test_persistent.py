@@ -219,5 +219,6 @@ def test_a_team_cut_short_inside_a_rebuild_gets_the_previous_list_back(serial_re
     sim = injected_run("persistent", phase, warnings.append)
     assert sim.kernel == "serial" and len(warnings) == 1 and "timed out" in warnings[0]
     assert "continuing from step 0 " in warnings[0]  # the chunk start: no rebuild completed
+    assert serial_reference.nl.rebuilds >= 2  # a rebuild inside the call to be cut short in
     assert_same_end(sim, serial_reference)
     assert int(sim.nl.building[None]) == 0
