@@ -188,7 +188,7 @@ def runs_table(rows: list[dict]) -> str:
 
 
 def tables(rows: list[dict], kind: str | None = None) -> str:
-    """Every table the rows hold (or those of ``kind``: engine, estimate, lammps), each under a
+    """Every table the rows hold (or those of ``kind``: one of :data:`KINDS`), each under a
     heading line."""
     if kind is not None and kind not in KINDS:
         raise ValueError(f"table kind {kind!r}: allowed {KINDS}")
