@@ -53,24 +53,26 @@ def test_placement_keeps_distinct_cpus_and_separates_shared_ones():
 def test_this_process_threads_and_their_cpu_times():
     if not os.path.isdir(affinity.TASKS):
         pytest.skip("no /proc/self/task here")
-    started, stop = threading.Event(), threading.Event()
+    spent, stop = threading.Event(), threading.Event()
     box = {}
 
     def spin():
+        # Spin on the thread's own CPU clock, not the wall clock: on a loaded machine (CI runs
+        # the tests in parallel workers) 20 ms of wall time can be 8 ms of CPU time.
         box["tid"] = threading.get_native_id()
-        started.set()
-        t_end = time.perf_counter() + 0.02
-        while time.perf_counter() < t_end:  # CPU time to measure
+        t0, wall_end = time.thread_time(), time.perf_counter() + 10.0
+        while time.thread_time() - t0 < 0.02 and time.perf_counter() < wall_end:
             pass
+        box["cpu_s"] = time.thread_time() - t0
+        spent.set()
         stop.wait(10)
 
     before = affinity.thread_cpu_times()
     assert os.getpid() in before
     t = threading.Thread(target=spin)
     t.start()
-    started.wait(10)
-    time.sleep(0.05)
-    mid = affinity.thread_cpu_times()  # the thread is alive here, its 20 ms spent
+    assert spent.wait(20)
+    mid = affinity.thread_cpu_times()  # the thread is alive here, its 20 ms of CPU spent
     stop.set()
     t.join()
     assert box["tid"] in mid and mid[box["tid"]] >= 10_000_000, (box, mid)
