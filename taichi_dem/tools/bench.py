@@ -44,7 +44,9 @@ from taichi_dem.tools.bench_lammps import bench_lammps
 from taichi_dem.tools.scenes import bench_config, relaxed_scene, start_servo
 
 SCALING_N = (2000, 4500, 9000, 18000, 36000, 72000, 144000)
-CALIBRATION_N = (250, 1000, 4000, 16000, 64000)
+# 60 discs: the fixed cost of a step (launches, barriers, the Python of a rebuild), which the
+# larger N alone leave to the fit's extrapolation (it came out 0 on the AMD guest, 2026-12-22)
+CALIBRATION_N = (60, 250, 1000, 4000, 16000, 64000)
 BLOCKS = 10  # timed blocks of check_estimate
 
 
@@ -188,7 +190,8 @@ def calibrate(threads, kernels, arch: str = "cpu", steps: int = 2000, relax: int
     rows = []
     for scene in ("dense", "loose"):
         for n in sizes or CALIBRATION_N:
-            s, r = scaled_steps(n, steps, relax)
+            # below 250 discs the timed steps of 250 (a step there is mostly its fixed cost)
+            s, r = scaled_steps(max(n, 250), steps, relax)[0], scaled_steps(n, steps, relax)[1]
             relaxed = relaxed_scene(n, r, arch, threads=threads[0], scene=scene)
             new = bench_engine(relaxed.state(), threads, s, arch=arch, kernels=kernels,
                                scene=scene, reuse=(relaxed, threads[0]))
