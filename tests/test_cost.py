@@ -120,10 +120,31 @@ def test_auto_rule_takes_another_kernel_only_at_the_margin():
                parallel_2=tuple(0.3 * c for c in serial))
     assert cost.auto_kernel(m, 2, 9000) == "parallel" and cost.auto_kernel(m, 8, 9000) == "parallel"
     assert cost.auto_kernel(_model(parallel_2=(0, 1e-12, 0)), 2, 9000) == "serial"  # no serial fit
-    # not below the smallest N fitted
-    fast = cost.CostModel(m.costs, "synthetic", fitted_n=(250, 64000))
-    assert cost.auto_kernel(fast, 2, 249) == "serial" and cost.auto_kernel(fast, 2, 250) == "parallel"
+    # not below AUTO_MIN_N, nor below the smallest N fitted where that is larger
+    floor = cost.AUTO_MIN_N
+    assert cost.auto_kernel(m, 2, floor - 1) == "serial" and cost.auto_kernel(m, 2, floor) == "parallel"
+    fast = cost.CostModel(m.costs, "synthetic", fitted_n=(2 * floor, 64000))
+    assert cost.auto_kernel(fast, 2, 2 * floor - 1) == "serial"
+    assert cost.auto_kernel(fast, 2, 2 * floor) == "parallel"
     assert cost.auto_kernel(fast, 2, 10**6) == "parallel"  # above it the linear fit holds
+
+
+def test_the_floor_of_auto_is_where_whole_runs_gained():
+    """AUTO_MIN_N sits between the committed whole runs of the Quick-start program that did not
+    gain the margin on two threads (900 discs) and those that did (2000), run side by side
+    with the same steps."""
+    bench_dir = Path(__file__).parent.parent / "results" / "bench"
+
+    def gain(n):
+        walls = {}
+        for run in ("serial-1", "persistent-2"):
+            rows = read_rows([bench_dir / f"e2e-2026-12-22-3bb11ce-q{n}-{run}.jsonl"])
+            assert len(rows) == 7  # the program's load steps
+            walls[run] = (sum(r["wall_s"] for r in rows), [r["steps"] for r in rows])
+        assert walls["serial-1"][1] == walls["persistent-2"][1]
+        return walls["serial-1"][0] / walls["persistent-2"][0]
+    assert gain(900) < cost.AUTO_MARGIN <= gain(2000)
+    assert 900 < cost.AUTO_MIN_N <= 2000
 
 
 def test_step_kernel_follows_the_calibration_file(tmp_path, monkeypatch):
@@ -131,10 +152,15 @@ def test_step_kernel_follows_the_calibration_file(tmp_path, monkeypatch):
     assert cost.step_kernel(config.Backend(kernel="persistent", threads=2), 10) == "persistent"
     gpu = config.Config().replace(backend={"arch": "cuda"}).backend
     assert cost.step_kernel(gpu, 10) == "parallel"
-    # the shipped fit (the 2-vCPU development machine): serial at every N, on 1 or 2 threads
+    # the shipped fit (the 2-vCPU development machine): serial at every N on one thread; on two,
+    # serial below AUTO_MIN_N and persistent from there (measured: "Engine benchmark")
     monkeypatch.setenv("TAICHI_DEM_COST_FILE", str(tmp_path / "none.json"))
-    for n in (10, 60, 250, 900, 9000, 144000, 10**6):
-        assert cost.step_kernel(two, n) == "serial" == cost.step_kernel(config.Config().backend, n)
+    for n in (10, 60, 250, 900, cost.AUTO_MIN_N - 1):
+        assert cost.step_kernel(two, n) == "serial"
+    for n in (cost.AUTO_MIN_N, 9000, 144000, 10**6):
+        assert cost.step_kernel(two, n) == "persistent"
+    for n in (10, 900, 9000, 10**6):
+        assert cost.step_kernel(config.Config().backend, n) == "serial"
     # a machine whose calibration has the persistent kernel twice as fast on 2 threads
     path = tmp_path / "fast.json"
     fast = _model(serial_1=(3e-6, 4e-8, 2e-8), serial_2=(3e-6, 4e-8, 2e-8),
@@ -173,13 +199,21 @@ def test_estimate_sums_the_step_cost_over_the_load_steps():
 
 def test_small_runs_are_not_promised_the_big_run_speed():
     """The issue's case: the estimate for N = 60 must not assume the per-disc speed of N = 9000:
-    the fixed cost of a step weighs (measured at the start of real runs, 2026-12-17: 8.8
-    us/step at N = 100, 522 at N = 9000, README "Known limits")."""
+    the fixed cost of a step weighs. The shipped fit against the start of real runs on the machine
+    it was made on (committed rows of `bench --what estimate`, 2026-12-22): the serial kernel on
+    one thread within 2x of the measured cost per step at every N, 60 discs included (the fit of
+    the same machine without the N = 60 rows was 2.9-3.9x too fast there)."""
     small = estimate_run(config.Config().replace(system={"n": 60}), cost_model=cost.DEFAULT)
     big = estimate_run(config.Config().replace(system={"n": 9000}), cost_model=cost.DEFAULT)
     rate = lambda e, n: e["steps"] * n / e["seconds"]  # noqa: E731
     assert rate(small, 60) < rate(big, 9000)
-    assert small["seconds"] >= small["steps"] * cost.DEFAULT.costs[("serial", 1)].overhead_s
+    assert small["seconds"] >= small["steps"] * cost.DEFAULT.costs[("serial", 1)].overhead_s > 0
+    path = Path(__file__).parent.parent / "results" / "bench" / "estimate-2026-12-22-3bb11ce.jsonl"
+    runs = [r for r in read_rows([path]) if (r["kernel"], r["threads"]) == ("serial", 1)]
+    assert sorted(r["n"] for r in runs) == [60, 100, 1000, 2000, 4000, 9000, 36000]
+    for r in runs:
+        model = cost.DEFAULT.costs[("serial", 1)].seconds(r["n"], r["pairs_per_disc"] * r["n"])
+        assert 0.5 < r["us_per_step_measured"] * 1e-6 / model < 2.0, r["n"]
 
 
 def test_calibrate_writes_a_model_the_estimate_reads(tmp_path, monkeypatch):
@@ -213,10 +247,11 @@ def test_auto_under_the_calibration_of_the_pair_loop_fix():
 
 def test_the_shipped_default_is_the_fit_of_the_committed_rows():
     """DEFAULT is `cost.fit` of the calibration rows in results/bench/, to its 3 digits."""
-    path = Path(__file__).parent.parent / "results" / "bench" / "calibrate-2026-12-17.jsonl"
+    path = Path(__file__).parent.parent / "results" / "bench" / "calibrate-2026-12-22-3bb11ce.jsonl"
     rows = [r for r in read_rows([path]) if r["what"] == "engine"]
-    assert len(rows) == 60
+    assert len(rows) == 72
     model = cost.fit(rows, "refit")
+    assert model.fitted_n == cost.DEFAULT.fitted_n == (60, 64000)
     assert set(model.costs) == set(cost.DEFAULT.costs)
     for key, c in cost.DEFAULT.costs.items():
         for name in ("overhead_s", "per_disc_s", "per_pair_s"):

@@ -19,7 +19,8 @@ replaces it on the machine that wrote it (:func:`load`).
 file if there is one, else DEFAULT; :func:`auto_kernel`): on a CPU, the serial kernel unless the
 persistent kernel (on >= 2 threads) or the parallel kernel is predicted at least
 :data:`AUTO_MARGIN` times faster at a dense packing's listed pairs and no slower at a loose
-one's, from the smallest N the model was fitted on; another arch -> parallel.
+one's, from :data:`AUTO_MIN_N` discs or the smallest N the model was fitted on, whichever is
+larger; another arch -> parallel.
 The kernels give bitwise the same results on the CPU, so the choice changes the speed only.
 
 No Taichi here: the protocol's run-time estimate imports this module.
@@ -97,23 +98,33 @@ class CostModel:
 
 
 # `taichi-dem bench --calibrate FILE --threads 1 2 --kernel all --steps 1000 --relax 10000` on the
-# development machine, 2026-12-17 (60 rows, both scenes, N = 250 ... 64,000; nothing else running),
-# rounded to 3 digits. Its timings scatter by +-20-30 % between runs minutes apart.
+# development machine (the 2-vCPU AMD EPYC guest), 2026-12-22 07:44-07:58 UTC at 3bb11ce, nothing
+# else running (72 rows, both scenes, N = 60 ... 64,000: results/bench/calibrate-2026-12-22-3bb11ce.jsonl),
+# rounded to 3 digits. Its timings scatter by +-20-30 % between runs minutes apart. (Before: the
+# fit of the Xeon host of 2026-12-17, N = 250 ... 64,000, made before the persistent kernel's
+# pair loop scaled; under it auto took the serial kernel at every N.)
 DEFAULT = CostModel({
-    ("serial", 1): StepCost(3.27e-6, 3.88e-8, 2.06e-8),
-    ("serial", 2): StepCost(5.84e-6, 4.89e-8, 1.99e-8),
-    ("parallel", 1): StepCost(3.62e-4, 9.22e-8, 2.29e-8),
-    ("parallel", 2): StepCost(2.69e-4, 9.24e-8, 1.24e-8),
-    ("persistent", 1): StepCost(9.62e-6, 6.44e-8, 1.06e-8),
-    ("persistent", 2): StepCost(3.20e-6, 7.04e-8, 1.02e-8),
-}, measured_on=("Intel(R) Xeon(R) Processor @ 2.00GHz, 2 CPUs, 2026-12-17 (the shipped fit of the "
-                "development machine; `taichi-dem bench --calibrate` fits this one)"),
-    fitted_n=(250, 64000))
+    ("serial", 1): StepCost(9.23e-7, 1.42e-8, 1.11e-8),
+    ("serial", 2): StepCost(8.79e-7, 1.44e-8, 1.02e-8),
+    ("parallel", 1): StepCost(1.31e-4, 3.24e-8, 1.50e-8),
+    ("parallel", 2): StepCost(1.55e-4, 2.29e-8, 9.98e-9),
+    ("persistent", 1): StepCost(1.48e-6, 1.61e-8, 9.29e-9),
+    ("persistent", 2): StepCost(3.20e-6, 8.22e-9, 7.98e-9),
+}, measured_on=("AMD EPYC, 2 CPUs, 2026-12-22 (the shipped fit of the development machine; "
+                "`taichi-dem bench --calibrate` fits this one)"),
+    fitted_n=(60, 64000))
 
 # A kernel other than the serial one is chosen by auto only if predicted this many times faster
 # at a dense packing (and no slower at a loose one, :func:`auto_kernel`): the fit's timings
 # scatter by +-20-30 % (above), and a smaller predicted gain is not a gain.
 AUTO_MARGIN = 1.25
+
+# Nor below this many discs, whatever the model says: the line through the calibration rows
+# predicts the persistent kernel on two threads 1.25x the serial kernel from ~670 discs on the
+# development machine, but whole runs of the Quick-start program there (7 load steps, 2026-12-22,
+# results/bench/e2e-2026-12-22-3bb11ce-q*.jsonl) were 1.05x as fast at 900 discs and 1.56x at
+# 2000: with a few hundred pairs per member a step is mostly its barriers and the serial parts.
+AUTO_MIN_N = 2000
 
 
 def default_path() -> Path:
@@ -175,12 +186,11 @@ def auto_kernel(model: CostModel, threads: int, n: int) -> str:
     first 500 steps of a run) is not where a run spends its time: the paper's case at N = 9000
     ran 1.64x as fast end to end on the persistent kernel on 2 threads, 1.77x in its first load
     step (the compaction from the loose start), where the bench scenes gave 1.0-1.2x loose and
-    1.6-1.7x dense at 4000 and 16,000 discs (README, "Engine benchmark"). "serial" below the smallest N the model was fitted on
-    (not extrapolated there: at the start of real runs of N = 60 and 100 the persistent kernel
-    on 2 threads took 38 and 16 us a step, its fit 8 and 11, the serial kernel on one 10 and 12)
-    and where the serial kernel was never measured."""
+    1.6-1.7x dense at 4000 and 16,000 discs (README, "Engine benchmark"). "serial" below
+    :data:`AUTO_MIN_N` and below the smallest N the model was fitted on (not extrapolated
+    there), and where the serial kernel was never measured."""
     serial = model.step_cost("serial", threads)
-    if serial is None or (model.fitted_n is not None and n < model.fitted_n[0]):
+    if serial is None or n < AUTO_MIN_N or (model.fitted_n is not None and n < model.fitted_n[0]):
         return "serial"
 
     def gain(c: StepCost, scene: str) -> float:  # predicted speed-up over serial
