@@ -88,7 +88,7 @@ for kernel in td.KERNELS:
     sim, records = td.load_steps(threads, kernel)
     out[f"{kernel}/kernel"] = np.array(sim.kernel)
     if kernel == "persistent":  # its team's pool threads, pinned (engine/affinity.py)
-        pin = persistent.pinned[(backend.current(), threads)]
+        pin = persistent.pinned[persistent.team_key(threads)]
         out["pin/tids"], out["pin/cpus"] = np.array(pin["tids"]), np.array(pin["cpus"])
         out["pin/affinity"] = np.array([sorted(os.sched_getaffinity(t)) for t in pin["tids"]])
         out["pin/allowed"] = np.array(sorted(os.sched_getaffinity(0)))

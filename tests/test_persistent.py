@@ -7,6 +7,7 @@ the first waits for a second that can only start after it. The guard must refuse
 watchdog and continue bitwise with the serial kernel.
 """
 
+import json
 import math
 import os
 import subprocess
@@ -59,7 +60,7 @@ def test_a_team_of_one_is_not_pinned():
     warning that the team runs unpinned."""
     assert persistent.problem(1) is None
     assert persistent.unpinned(1) is None
-    assert (backend.current(), 1) not in persistent.pinned
+    assert persistent.team_key(1) not in persistent.pinned
 
 
 def test_self_test_passes_for_a_team_that_can_meet():
@@ -222,3 +223,34 @@ def test_a_team_cut_short_inside_a_rebuild_gets_the_previous_list_back(serial_re
     assert serial_reference.nl.rebuilds >= 2  # a rebuild inside the call to be cut short in
     assert_same_end(sim, serial_reference)
     assert int(sim.nl.building[None]) == 0
+
+
+_REINIT_SCRIPT = r"""
+import json, os
+from taichi_dem.engine import backend, persistent
+seen = []
+for threads in (2, 1, 2):  # the second team of 2 runs on a new runtime's new pool threads
+    backend.init("cpu", threads, "f64")
+    assert persistent.problem(threads) is None
+    if threads == 2:
+        pin = persistent.pinned[persistent.team_key(2)]
+        alive = set(int(t) for t in os.listdir("/proc/self/task"))
+        seen.append({"tids": pin["tids"], "alive": sorted(alive & set(pin["tids"])),
+                     "affinity": [sorted(os.sched_getaffinity(t)) for t in pin["tids"]
+                                  if t in alive], "cpus": pin["cpus"]})
+print(json.dumps(seen))
+"""
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPUs for a 2-thread team")
+def test_a_runtime_started_again_gets_its_team_tested_and_pinned_again():
+    """backend.init with the same settings after another starts a new runtime with new pool
+    threads: their team is self-tested and pinned again (the cache is keyed by the runtime's
+    generation), not run unpinned on the old runtime's record."""
+    res = subprocess.run([sys.executable, "-c", _REINIT_SCRIPT], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    first, again = json.loads(res.stdout.strip().splitlines()[-1])
+    assert set(first["tids"]).isdisjoint(again["tids"])  # new threads, pinned anew
+    assert again["alive"] == sorted(again["tids"])  # the pinned threads are the live ones
+    assert again["affinity"] == [[c] for c in again["cpus"]]

@@ -31,6 +31,7 @@ from taichi.lang import impl
 from threadpoolctl import threadpool_limits
 
 _current: tuple | None = None
+_generation = 0  # ti.init calls so far: a new runtime (new pool threads) each
 COMPILE_MODES = {"optimized": {}, "fast": {"cfg_optimization": False}}  # -> extra ti.init options
 
 
@@ -44,7 +45,7 @@ def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: 
     count, f64 | f32; ``offline_cache`` off for kernels that must not be cached
     (``phase_clock.py``). Raises :class:`ArchUnavailable` (and leaves Taichi uninitialised) when
     Taichi would run a GPU arch on the CPU because the device or driver is missing."""
-    global _current
+    global _current, _generation
     mode = compile_mode()
     key = (arch, threads, precision, debug, mode) + (() if offline_cache else ("uncached",))
     if _current == key:
@@ -67,6 +68,7 @@ def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: 
     threadpool_limits(limits=1)
     _current = None
     ti.init(**kwargs)
+    _generation += 1
     used = impl.current_cfg().arch
     if arch != "cpu" and used in (ti.x64, ti.arm64):
         ti.reset()
@@ -105,3 +107,10 @@ def keep_alive(obj) -> None:
 def current() -> tuple | None:
     """(arch, threads, precision, debug, compile mode) of the live Taichi runtime, or None."""
     return _current
+
+
+def generation() -> int:
+    """How many Taichi runtimes :func:`init` has started in this process: a runtime started again
+    with the same :func:`current` has new pool threads, so what was learnt about the old ones
+    (a team's self-test, its pinned threads) is keyed by this too."""
+    return _generation

@@ -64,7 +64,7 @@ TESTED_TAICHI = (1, 7)  # the Taichi whose task split the team relies on
 PIN_DRILL_S = 0.02  # the least wall time of the drill that identifies the pool workers
 
 _self_tests: dict[tuple, str | None] = {}
-pinned: dict[tuple, dict] = {}  # per (runtime, threads): what pin_workers did (tests, notes)
+pinned: dict[tuple, dict] = {}  # per team_key: what pin_workers did (tests, notes)
 
 
 @ti.data_oriented
@@ -203,7 +203,7 @@ def problem(threads: int) -> str | None:
     found = static_problem(threads)
     if found is not None:
         return found
-    key = (backend.current(), threads)
+    key = team_key(threads)
     if key not in _self_tests:
         team = Team(threads, TEST_SPINS)
         _self_tests[key] = found = team.self_test()
@@ -215,4 +215,13 @@ def problem(threads: int) -> str | None:
 def unpinned(threads: int) -> str | None:
     """Why the team of ``threads`` members of the live runtime runs unpinned, or None (pinned,
     or no team was formed)."""
-    return pinned.get((backend.current(), threads), {}).get("unpinned")
+    return pinned.get(team_key(threads), {}).get("unpinned")
+
+
+def team_key(threads: int) -> tuple:
+    """The key of a team of ``threads`` members of the live runtime in :data:`pinned` and the
+    self-test cache: the runtime's settings and its generation (``backend.generation``), since
+    a runtime started again with the same settings has new, untested and unpinned pool threads
+    (before this key, benchmarks that switched between 1 and 2 threads ran every later team of
+    2 on such threads)."""
+    return backend.current(), backend.generation(), threads
