@@ -208,7 +208,7 @@ def test_small_runs_are_not_promised_the_big_run_speed():
     rate = lambda e, n: e["steps"] * n / e["seconds"]  # noqa: E731
     assert rate(small, 60) < rate(big, 9000)
     assert small["seconds"] >= small["steps"] * cost.DEFAULT.costs[("serial", 1)].overhead_s > 0
-    path = Path(__file__).parent.parent / "results" / "bench" / "estimate-2026-12-22-3bb11ce.jsonl"
+    path = Path(__file__).parent.parent / "results" / "bench" / "estimate-2026-12-22-c351de1.jsonl"
     runs = [r for r in read_rows([path]) if (r["kernel"], r["threads"]) == ("serial", 1)]
     assert sorted(r["n"] for r in runs) == [60, 100, 1000, 2000, 4000, 9000, 36000]
     for r in runs:
@@ -247,7 +247,7 @@ def test_auto_under_the_calibration_of_the_pair_loop_fix():
 
 def test_the_shipped_default_is_the_fit_of_the_committed_rows():
     """DEFAULT is `cost.fit` of the calibration rows in results/bench/, to its 3 digits."""
-    path = Path(__file__).parent.parent / "results" / "bench" / "calibrate-2026-12-22-3bb11ce.jsonl"
+    path = Path(__file__).parent.parent / "results" / "bench" / "calibrate-2026-12-22-c351de1.jsonl"
     rows = [r for r in read_rows([path]) if r["what"] == "engine"]
     assert len(rows) == 72
     model = cost.fit(rows, "refit")

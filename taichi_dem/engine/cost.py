@@ -98,18 +98,18 @@ class CostModel:
 
 
 # `taichi-dem bench --calibrate FILE --threads 1 2 --kernel all --steps 1000 --relax 10000` on the
-# development machine (the 2-vCPU AMD EPYC guest), 2026-12-22 07:44-07:58 UTC at 3bb11ce, nothing
-# else running (72 rows, both scenes, N = 60 ... 64,000: results/bench/calibrate-2026-12-22-3bb11ce.jsonl),
+# development machine (the 2-vCPU AMD EPYC guest), 2026-12-22 08:23-08:35 UTC at c351de1, nothing
+# else running (72 rows, both scenes, N = 60 ... 64,000: results/bench/calibrate-2026-12-22-c351de1.jsonl),
 # rounded to 3 digits. Its timings scatter by +-20-30 % between runs minutes apart. (Before: the
 # fit of the Xeon host of 2026-12-17, N = 250 ... 64,000, made before the persistent kernel's
 # pair loop scaled; under it auto took the serial kernel at every N.)
 DEFAULT = CostModel({
-    ("serial", 1): StepCost(9.23e-7, 1.42e-8, 1.11e-8),
-    ("serial", 2): StepCost(8.79e-7, 1.44e-8, 1.02e-8),
-    ("parallel", 1): StepCost(1.31e-4, 3.24e-8, 1.50e-8),
-    ("parallel", 2): StepCost(1.55e-4, 2.29e-8, 9.98e-9),
-    ("persistent", 1): StepCost(1.48e-6, 1.61e-8, 9.29e-9),
-    ("persistent", 2): StepCost(3.20e-6, 8.22e-9, 7.98e-9),
+    ("serial", 1): StepCost(5.34e-7, 1.51e-8, 9.12e-9),
+    ("serial", 2): StepCost(5.58e-7, 1.61e-8, 8.99e-9),
+    ("parallel", 1): StepCost(1.16e-4, 4.67e-8, 7.25e-9),
+    ("parallel", 2): StepCost(1.47e-4, 2.21e-8, 7.01e-9),
+    ("persistent", 1): StepCost(9.97e-7, 1.55e-8, 8.97e-9),
+    ("persistent", 2): StepCost(2.13e-6, 1.52e-8, 3.40e-9),
 }, measured_on=("AMD EPYC, 2 CPUs, 2026-12-22 (the shipped fit of the development machine; "
                 "`taichi-dem bench --calibrate` fits this one)"),
     fitted_n=(60, 64000))
@@ -120,8 +120,8 @@ DEFAULT = CostModel({
 AUTO_MARGIN = 1.25
 
 # Nor below this many discs, whatever the model says: the line through the calibration rows
-# predicts the persistent kernel on two threads 1.25x the serial kernel from ~670 discs on the
-# development machine, but whole runs of the Quick-start program there (7 load steps, 2026-12-22,
+# predicts the persistent kernel on two threads 1.25x the serial kernel from ~250 discs on the
+# development machine (its gain grows with N, a line's hardly), but whole runs of the Quick-start program there (7 load steps, 2026-12-22,
 # results/bench/e2e-2026-12-22-3bb11ce-q*.jsonl) were 1.05x as fast at 900 discs and 1.56x at
 # 2000: with a few hundred pairs per member a step is mostly its barriers and the serial parts.
 AUTO_MIN_N = 2000
