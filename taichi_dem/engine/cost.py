@@ -99,10 +99,11 @@ class CostModel:
 
 # `taichi-dem bench --calibrate FILE --threads 1 2 --kernel all --steps 1000 --relax 10000` on the
 # development machine (the 2-vCPU AMD EPYC guest), 2026-12-22 08:23-08:35 UTC at c351de1, nothing
-# else running (72 rows, both scenes, N = 60 ... 64,000: results/bench/calibrate-2026-12-22-c351de1.jsonl),
-# rounded to 3 digits. Its timings scatter by +-20-30 % between runs minutes apart. (Before: the
-# fit of the Xeon host of 2026-12-17, N = 250 ... 64,000, made before the persistent kernel's
-# pair loop scaled; under it auto took the serial kernel at every N.)
+# else running (72 rows, both scenes, N = 60 ... 64,000:
+# results/bench/calibrate-2026-12-22-c351de1.jsonl), rounded to 3 digits. Its timings scatter
+# by +-20-30 % between runs minutes apart. (Before: the fit of the Xeon host of 2026-12-17,
+# N = 250 ... 64,000, made before the persistent kernel's pair loop scaled; under it auto took
+# the serial kernel at every N.)
 DEFAULT = CostModel({
     ("serial", 1): StepCost(5.34e-7, 1.51e-8, 9.12e-9),
     ("serial", 2): StepCost(5.58e-7, 1.61e-8, 8.99e-9),
@@ -121,7 +122,8 @@ AUTO_MARGIN = 1.25
 
 # Nor below this many discs, whatever the model says: the line through the calibration rows
 # predicts the persistent kernel on two threads 1.25x the serial kernel from ~250 discs on the
-# development machine (its gain grows with N, a line's hardly), but whole runs of the Quick-start program there (7 load steps, 2026-12-22,
+# development machine (its gain grows with N, a line's hardly), but whole runs of the
+# Quick-start program there (7 load steps, 2026-12-22,
 # results/bench/e2e-2026-12-22-3bb11ce-q*.jsonl) were 1.05x as fast at 900 discs and 1.56x at
 # 2000: with a few hundred pairs per member a step is mostly its barriers and the serial parts.
 AUTO_MIN_N = 2000
@@ -184,9 +186,10 @@ def auto_kernel(model: CostModel, threads: int, n: int) -> str:
     at the loose one's (:data:`PAIRS_PER_DISC`; of two kernels that both pass, the one with the
     larger gain at the dense packing). A run goes through both, but the loose bench scene (the
     first 500 steps of a run) is not where a run spends its time: the paper's case at N = 9000
-    ran 1.64x as fast end to end on the persistent kernel on 2 threads, 1.77x in its first load
-    step (the compaction from the loose start), where the bench scenes gave 1.0-1.2x loose and
-    1.6-1.7x dense at 4000 and 16,000 discs (README, "Engine benchmark"). "serial" below
+    ran 1.27-1.64x as fast end to end on the persistent kernel on 2 threads (three pairs of
+    runs, 2026-12-22), 1.34-1.77x in its first load step (the compaction from the loose start),
+    where the bench scenes gave 1.0-1.2x loose and 1.6-1.7x dense at 4000 and 16,000 discs
+    (README, "Engine benchmark"). "serial" below
     :data:`AUTO_MIN_N` and below the smallest N the model was fitted on (not extrapolated
     there), and where the serial kernel was never measured."""
     serial = model.step_cost("serial", threads)
