@@ -496,7 +496,13 @@ class NeighborList:
     @ti.func
     def _partners(self, position: ti.template(), L, i, ncx, ncy, slot_j: ti.template(), slots):
         """The partners j > i of disc i within r_list in the 3 x 3 stencil of its cell, into
-        its scratch slots (at most ``slots`` written); returns how many there are."""
+        its scratch slots (at most ``slots`` written); returns how many there are.
+
+        The stencil's three cells of one grid column (cy - 1, cy, cy + 1) are consecutive cell
+        indices, so unless they wrap around the box their discs are one range of
+        ``cell_items``: one loop instead of three, the same candidates in the same order (the
+        same list, bit for bit). In a loose sample (half a disc a cell) the loop set-ups and
+        their mispredicted exits were most of the build: half_list 1.0 ms at N = 9000."""
         r_list = ti.cast(self.r_list, ti.f64)  # an f64 value, also in f32 runs
         r2 = r_list * r_list
         sx = 1 if ncx >= 3 else 0
@@ -507,16 +513,29 @@ class NeighborList:
         cy = c % ncy
         count = 0
         for dx in range(-sx, sx + 1):
-            nx = _wrap(cx + dx, ncx)
-            for dy in range(-sy, sy + 1):
-                nc = nx * ncy + _wrap(cy + dy, ncy)
-                for s in range(self.cell_start[nc], self.cell_start[nc + 1]):
-                    j = self.cell_items[s]
-                    d = min_image_inside(position[j] - xi, L)
-                    # branch-free: write the candidate, keep it by advancing the count
-                    if count < slots:
-                        slot_j[i * slots + count] = j
-                    count += ti.select(j > i and d.dot(d) < r2, 1, 0)
+            col = _wrap(cx + dx, ncx) * ncy
+            if sy == 1 and cy >= 1 and cy <= ncy - 2:  # cells cy - 1 .. cy + 1: one range
+                count = self._candidates(position, L, xi, i, self.cell_start[col + cy - 1],
+                                         self.cell_start[col + cy + 2], slot_j, slots, count, r2)
+            else:
+                for dy in range(-sy, sy + 1):
+                    nc = col + _wrap(cy + dy, ncy)
+                    count = self._candidates(position, L, xi, i, self.cell_start[nc],
+                                             self.cell_start[nc + 1], slot_j, slots, count, r2)
+        return count
+
+    @ti.func
+    def _candidates(self, position: ti.template(), L, xi, i, lo, hi, slot_j: ti.template(),
+                    slots, count, r2):
+        """The discs cell_items[lo:hi] that are partners of disc i (at xi, m) appended to its
+        scratch slots after the ``count`` found so far; returns the new count."""
+        for s in range(lo, hi):
+            j = self.cell_items[s]
+            d = min_image_inside(position[j] - xi, L)
+            # branch-free: write the candidate, keep it by advancing the count
+            if count < slots:
+                slot_j[i * slots + count] = j
+            count += ti.select(j > i and d.dot(d) < r2, 1, 0)
         return count
 
     @ti.func
