@@ -69,6 +69,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--arch", default="cpu")
     b.add_argument("--kernel", choices=["auto", "serial", "parallel", "persistent", "all"],
                    default="auto", help="step kernel (backend.kernel); all = a row for each")
+    b.add_argument("--balance", choices=["adaptive", "equal", "both"], default="adaptive",
+                   help="phases: the persistent team's split (backend.balance); both = the two "
+                   "taking turns in one process")
     b.add_argument("--scaling", action="store_true",
                    help="N = 2000 ... 144000 (steps and relaxation scaled with N) instead of --n")
     b.add_argument("--calibrate", nargs="?", const="", default=None, metavar="FILE",

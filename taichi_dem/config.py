@@ -131,6 +131,9 @@ class Backend:
     # meeting at spin barriers (engine/persistent.py), "auto" picks the measured fastest
     # (engine/backend.py step_kernel); all give bitwise the same results on the CPU
     kernel: str = "auto"
+    # the persistent kernel's split of a step's work over its team: "adaptive" follows the
+    # members' speeds (engine/persistent.py), "equal" keeps equal slices; the same results
+    balance: str = "adaptive"
 
 
 @dataclass(frozen=True)
@@ -197,6 +200,7 @@ _CHOICES = {
     ("numerics", "precision"): ("f64", "f32"),
     ("backend", "arch"): ("cpu", "cuda", "vulkan", "gpu"),
     ("backend", "kernel"): ("auto", "serial", "parallel", "persistent"),
+    ("backend", "balance"): ("adaptive", "equal"),
 }
 _MIN_INT = {
     ("system", "n"): 2, ("numerics", "pair_capacity"): 1, ("numerics", "sort_every"): 1,

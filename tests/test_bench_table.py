@@ -117,11 +117,16 @@ def test_phases_table(tmp_path):
         r = {"what": "phases", "n": 9000, "threads": threads, "member": member,
              "us_per_step_team": 300.0, "us_per_step_wall": 330.0}
         return {**r, **{p + "_us": 1.0 for p in PHASES}, "pairs_us": pairs}
-    path = _write(tmp_path / "p.jsonl", [row(2, 1, 199.6), row(2, 0, 189.3), row(1, 0, 234.3)])
+    old = [row(2, 1, 199.6), row(2, 0, 189.3), row(1, 0, 234.3)]  # rows from before the split
+    new = [{**row(2, 0, 180.0), "balance": "adaptive", "split": [0.56, 0.5, 0.543]}]
+    path = _write(tmp_path / "p.jsonl", old + new)
     text = bench_table.tables(bench_table.read_rows([path]), "phases")
     lines = [line for line in text.splitlines() if line.startswith("| 9,000")]
-    assert [line.split(" | ")[1:3] for line in lines] == [["1", "0"], ["2", "0"], ["2", "1"]]
-    assert lines[0] == "| 9,000 | 1 | 0 | 1.0 | 1.0 | 234.3 | 1.0 | 1.0 | 1.0 | 1.0 | 1.0 | 300.0 | 330.0 |"
+    assert [line.split(" | ")[1:4] for line in lines] == [
+        ["1", "equal", "0"], ["2", "adaptive", "0"], ["2", "equal", "0"], ["2", "equal", "1"]]
+    assert lines[0] == ("| 9,000 | 1 | equal | 0 | 1.0 | 1.0 | 234.3 | 1.0 | 1.0 | 1.0 | 1.0 | "
+                        "1.0 | 300.0 | 330.0 |  |")
+    assert lines[1].endswith("| 0.560 / 0.500 / 0.543 |")
 
 
 def test_runs_table_from_load_step_rows(tmp_path):

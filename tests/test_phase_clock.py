@@ -23,7 +23,7 @@ from taichi_dem.tools.scenes import bench_config, relaxed_scene, start_servo
 
 threads, steps = int(sys.argv[1]), int(sys.argv[2])
 state = relaxed_scene(200, 300, "cpu", threads=threads).state()
-rows = bench_phases(state, (threads,), steps)
+rows = bench_phases(state, (threads,), steps, balances=("adaptive", "equal"))
 cfg = bench_config(200, "cpu", threads, "persistent")
 backend.init("cpu", threads, "f64", offline_cache=False)
 out = {"rows": rows}
@@ -66,7 +66,9 @@ def test_stamps_add_up_and_change_no_bit(threads):
     assert out["counted"] == steps  # every step of every kernel call collected
     assert "times the persistent kernel (this Simulation runs the serial kernel)" in out["serial_refused"]
     rows = out["rows"]
-    assert [r["member"] for r in rows] == list(range(threads))
+    # the two splits took turns in one runtime: a row per (balance, member)
+    assert [(r["balance"], r["member"]) for r in rows] == [
+        (b, m) for b in ("adaptive", "equal") for m in range(threads)]
     for r in rows:
         assert r["steps"] == steps and r["threads"] == threads and r["repeat"] == 3
         phases = [r[k] for k in r if k.endswith("_us")]
@@ -78,6 +80,10 @@ def test_stamps_add_up_and_change_no_bit(threads):
     if threads == 2:
         assert rows[1]["end_of_step_us"] < rows[0]["end_of_step_us"]
         assert rows[1]["wait_4_us"] > 0
+        assert rows[2]["split"] == [0.5] * 3  # equal halves
+        assert len(rows[0]["split"]) == 3 and all(0 < f < 1 for f in rows[0]["split"])
+    else:
+        assert all(r["split"] is None for r in rows)  # a team of one has nothing to split
 
 
 @pytest.mark.parametrize("flags", [["--arch", "cuda"], ["--kernel", "serial"]])
@@ -86,3 +92,10 @@ def test_bench_phases_refuses_what_it_cannot_time(flags, capsys):
 
     assert main(["bench", "--what", "phases", "--n", "100", *flags]) == 2  # before any compute
     assert "--what phases times the persistent kernel on the CPU" in capsys.readouterr().err
+
+
+def test_balance_is_for_the_phase_rows_only(capsys):
+    from taichi_dem.cli import main
+
+    assert main(["bench", "--n", "100", "--balance", "both"]) == 2  # before any compute
+    assert "--balance both is for --what phases" in capsys.readouterr().err

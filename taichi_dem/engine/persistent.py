@@ -42,6 +42,21 @@ a member moved by the OS, or queued behind its team mate, stalls the team at eve
 where they cannot be identified the team runs unpinned and the Simulation warns why
 (:func:`unpinned`).
 
+The split (``backend.balance``). Every item of the three split phases of a step (the discs of
+``kick_drift``, the pair blocks, the discs of ``kick_check``) is computed on its own and written
+to its own slot; the sums over them are the gathers of ``kick_check``, each in a fixed order. So
+who computes which item changes no bit, and the split may follow the team's speed: with
+``"adaptive"`` (the default) member t's slice of phase k is [f_t, f_(t+1)) of its items, the
+fractions f in :attr:`Team.bounds`; each member adds the spins it waited at the barrier after
+each split phase to :attr:`Team.waited`, and every ``BALANCE_EVERY`` steps member 0, the only
+member running at that point of a step (the others wait at the step's last barrier), moves each
+boundary towards the member that waited less (:meth:`Team.rebalance`: a sign rule whose step
+grows while the sign holds and halves when it flips, Rprop-like, so it needs no unit of time).
+Why: a 2-vCPU guest's two vCPUs do not always run at one speed (measured at the paper's loose
+start: one member 15-20 % slower in every phase, minutes later none), and with fixed halves the
+team runs at its slower member's pace. ``"equal"`` keeps the halves of :meth:`Team.share`. The
+rebuilds inside the team (``NeighborList.rebuild_team``) always split equally.
+
 If 1 or 2 fails the Simulation warns and runs the serial kernel. The results never depend on the
 kernel: the team computes every quantity with the serial kernel's expressions and every sum in
 the serial kernel's order (tests/test_determinism.py).
@@ -50,6 +65,7 @@ the serial kernel's order (tests/test_determinism.py).
 import os
 import time
 
+import numpy as np
 import taichi as ti
 from taichi.lang import impl
 
@@ -61,6 +77,12 @@ RUN_SPINS = 1 << 31  # watchdog of a run: spins before a member gives up (~1 min
 TEST_SPINS = 1 << 26  # the self-test's shorter watchdog (~1 s)
 TESTED_TAICHI = (1, 7)  # the Taichi whose task split the team relies on
 
+BALANCED = 3  # split phases of a step: kick_drift's discs, the pair blocks, kick_check's discs
+BALANCE_EVERY = 16  # steps between two moves of the split (Team.rebalance)
+MOVE_START, MOVE_MIN, MOVE_MAX = 1 / 128, 1 / 2048, 1 / 32  # a boundary's move, in fractions
+DEAD_SPINS = 4  # a wait difference below this many spins a step moves nothing
+MIN_SHARE = 0.25  # the least slice of a member, in units of an equal share 1 / T
+
 PIN_DRILL_S = 0.02  # the least wall time of the drill that identifies the pool workers
 
 _self_tests: dict[tuple, str | None] = {}
@@ -71,9 +93,15 @@ pinned: dict[tuple, dict] = {}  # per team_key: what pin_workers did (tests, not
 class Team:
     """A team of ``size`` persistent threads: arrival counter, watchdog and members' records."""
 
-    def __init__(self, size: int, spin_limit: int = RUN_SPINS):
+    def __init__(self, size: int, spin_limit: int = RUN_SPINS, balance: bool = False):
         backend.keep_alive(self)
         self.size = int(size)
+        self.balance = bool(balance)  # compile time: the adaptive split (module docstring)
+        # member t's slice of split phase k: fractions [bounds[k, t], bounds[k, t + 1]) of it
+        self.bounds = ti.field(ti.f64, (BALANCED, self.size + 1))
+        self.waited = ti.field(ti.i64, (self.size, BALANCED))  # spins since the last move
+        self.move = ti.field(ti.f64, (BALANCED, self.size + 1))  # each boundary's next move
+        self.heading = ti.field(ti.i32, (BALANCED, self.size + 1))  # its last move's sign
         self.count = ti.field(ti.i64, ())  # barrier arrivals since start(); >= ABORT: aborted
         self.spin_limit = ti.field(ti.i64, ())  # spins a member waits before giving up
         self.done = ti.field(ti.i32, ())  # steps the team completed (member 0 writes it)
@@ -83,6 +111,24 @@ class Team:
         # a rebuild of the list, as if a watchdog had fired at the barrier after phase 1 ... 6
         # of NeighborList.rebuild_team, or (7) right after the new restore point was kept
         self.abort_in_rebuild = 0
+        # and (member, rounds): that member runs this many rounds of a dependent multiply-add
+        # (~1 ns each; the compiler cannot shorten the chain) an item of each split phase before
+        # the barrier after it, as if its CPU were slower (tests of the adaptive split)
+        self.drag = (0, 0)
+        self._sink = ti.field(ti.f64, ())  # where the dragged member's chain ends
+        self.equal_split()
+
+    def equal_split(self):
+        """Every split phase in T equal slices (the start of the adaptive split); no waits."""
+        b = [[t / self.size for t in range(self.size + 1)] for _ in range(BALANCED)]
+        self.bounds.from_numpy(np.array(b, dtype=np.float64))
+        self.waited.fill(0)
+        self.move.fill(MOVE_START)
+        self.heading.fill(0)
+
+    def split(self) -> np.ndarray:
+        """The current fractions, (BALANCED, T + 1): row k the boundaries of split phase k."""
+        return self.bounds.to_numpy()
 
     @ti.func
     def start(self):
@@ -95,9 +141,73 @@ class Team:
         return ti.Vector([t * total // self.size, (t + 1) * total // self.size])
 
     @ti.func
+    def slice(self, k, t, total):
+        """Member t's slice [lo, hi) of the ``total`` items of split phase k, as
+        ti.Vector([lo, hi]): the adaptive fractions, or :meth:`share` without ``balance``.
+        Member 0 moves the fractions only while the others wait at a barrier, so in any one
+        phase every member reads the same ones and the slices tile [0, total)."""
+        got = self.share(t, total)
+        if ti.static(self.balance):
+            n = ti.cast(total, ti.f64)
+            got = ti.Vector([ti.cast(ti.floor(n * self.bounds[k, t]), ti.i32),
+                             ti.cast(ti.floor(n * self.bounds[k, t + 1]), ti.i32)])
+        return got
+
+    @ti.func
+    def sync_after(self, r, t, k, items):
+        """:meth:`sync` at the barrier after split phase k, in which member t did ``items``
+        items, counting its wait there for :meth:`rebalance` (with ``balance``)."""
+        if ti.static(self.drag[1] > 0):  # fault injection (tests), compiled out in runs
+            if t == ti.static(self.drag[0]):
+                x = self._sink[None]
+                for _ in range(items * ti.static(self.drag[1])):
+                    x = x * 0.999999 + 1e-6
+                self._sink[None] = x
+        got = self._wait(r)
+        if ti.static(self.balance):
+            self.waited[t, k] += got[1]
+        return ti.cast(got[0], ti.i32)
+
+    @ti.func
+    def rebalance(self):
+        """Move the split towards the members that wait less (member 0, while the others wait at
+        a barrier; module docstring). Boundary b of phase k is between members b - 1 and b: if
+        b - 1 waited more (it was faster) it moves up, giving b - 1 more items; by
+        ``move[k, b]``, which grows 1.5x while the sign holds and halves when it flips
+        (MOVE_MIN ... MOVE_MAX). Every slice keeps at least MIN_SHARE / T. The waits restart."""
+        T = self.size
+        floor = MIN_SHARE / T
+        dead = ti.cast(DEAD_SPINS * BALANCE_EVERY, ti.i64)
+        for k in ti.static(range(BALANCED)):
+            for b in range(1, T):
+                d = self.waited[b - 1, k] - self.waited[b, k]
+                if d > dead or d < -dead:
+                    sign = 1 if d > 0 else -1
+                    step = self.move[k, b]
+                    if self.heading[k, b] == sign:
+                        step = ti.min(step * 1.5, MOVE_MAX)
+                    elif self.heading[k, b] == -sign:
+                        step = ti.max(step * 0.5, MOVE_MIN)
+                    self.move[k, b] = step
+                    self.heading[k, b] = sign
+                    self.bounds[k, b] += sign * step
+            for b in range(1, T):  # slices of at least `floor`, from both ends
+                self.bounds[k, b] = ti.max(self.bounds[k, b], self.bounds[k, b - 1] + floor)
+            for q in range(1, T):
+                b = T - q
+                self.bounds[k, b] = ti.min(self.bounds[k, b], self.bounds[k, b + 1] - floor)
+            for t in range(T):
+                self.waited[t, k] = 0
+
+    @ti.func
     def sync(self, r):
         """Arrive at barrier round r (0, 1, 2, ... in every member) and wait for the whole team.
         Returns 1 if the team was aborted (by this member's watchdog or another's), else 0."""
+        return ti.cast(self._wait(r)[0], ti.i32)
+
+    @ti.func
+    def _wait(self, r):
+        """:meth:`sync`, returning ti.Vector([aborted, spins waited]) (i64)."""
         c = ti.atomic_add(self.count[None], 1) + 1
         target = (ti.cast(r, ti.i64) + 1) * self.size
         limit = self.spin_limit[None]
@@ -105,13 +215,13 @@ class Team:
         while c < target and spins < limit:
             c = ti.atomic_or(self.count[None], 0)  # an atomic read: reloaded every spin
             spins += 1
-        aborted = 0
+        aborted = ti.i64(0)
         if c >= ti.i64(ABORT):
             aborted = 1
         elif c < target:  # the watchdog: give up and release everyone
             self.abort()
             aborted = 1
-        return aborted
+        return ti.Vector([aborted, spins])
 
     @ti.func
     def abort(self):

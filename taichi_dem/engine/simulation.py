@@ -164,7 +164,8 @@ class Simulation:
         self._good_step = ti.field(ti.i64, ())
         self._good_time = ti.field(ti.f64, ())
         if self.kernel == "persistent":  # the team's restore point, for the fallback
-            self.team = persistent.Team(cfg.backend.threads)
+            self.team = persistent.Team(cfg.backend.threads,
+                                         balance=cfg.backend.balance == "adaptive")
             self._team_x = ti.Vector.field(2, fp, n)
             self._team_v = ti.Vector.field(2, fp, n)
             self._team_w = ti.field(fp, n)
@@ -928,7 +929,6 @@ class Simulation:
         for k in range(team.size * persistent.SLOT):  # one member per task
             if k % persistent.SLOT == 0:
                 t = k // persistent.SLOT
-                d = team.share(t, self.n)
                 done = 0
                 inline = 0  # rebuilds inside this call
                 r = 0  # barrier round
@@ -936,16 +936,17 @@ class Simulation:
                     self._stamp(clock, t, done, 0)
                     s = self._box_scaling()
                     L = self.box[None] * s
+                    d = team.slice(0, t, self.n)  # the split of each phase (persistent.py)
                     self._kick_drift(d[0], d[1], s, L)
                     self._stamp(clock, t, done, 1)
-                    if team.sync(r) != 0:
+                    if team.sync_after(r, t, 0, d[1] - d[0]) != 0:
                         break
                     self._stamp(clock, t, done, 2)
                     if t == 0:  # nobody reads the box again before the next barrier
                         self.box[None] = L
                     rate = self.rate[None]
                     blocks = (self.nl.npairs[None] + LANES - 1) // LANES
-                    b = team.share(t, blocks)
+                    b = team.slice(1, t, blocks)
                     # the loop from block 0 (not b[0]) to min(b[1], blocks) (not b[1]): with a
                     # runtime start, or an end LLVM cannot bound by the block count, the pair
                     # block ran 1.7-2x slower (its 8-lane loads not vectorised; measured)
@@ -953,16 +954,20 @@ class Simulation:
                         if blk >= b[0]:
                             self._pair_block(pb, blk * LANES, self.dt, L, rate)
                     self._stamp(clock, t, done, 3)
-                    if team.sync(r + 1) != 0:
+                    if team.sync_after(r + 1, t, 1, b[1] - b[0]) != 0:
                         break
                     self._stamp(clock, t, done, 4)
+                    d = team.slice(2, t, self.n)
                     self._kick_check(pb, d[0], d[1])
                     self._stamp(clock, t, done, 5)
-                    if team.sync(r + 2) != 0:
+                    if team.sync_after(r + 2, t, 2, d[1] - d[0]) != 0:
                         break
                     self._stamp(clock, t, done, 6)
-                    if t == 0:
+                    if t == 0:  # alone: the others wait at the next barrier
                         self._end_of_step(pb, stop_calm)
+                        if ti.static(team.balance):
+                            if self._step[None] % persistent.BALANCE_EVERY == 0:
+                                team.rebalance()
                     self._stamp(clock, t, done, 7)
                     if team.sync(r + 3) != 0:
                         break

@@ -137,15 +137,18 @@ def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch
 
 
 def bench_phases(state, threads=(1, 2), steps: int = 2000, repeat: int = 3,
-                 scene: str = "dense") -> list[dict]:
+                 scene: str = "dense", balances=("adaptive",)) -> list[dict]:
     """Where the persistent kernel's step goes (``engine/phase_clock.py``): for each thread
-    count a fresh uncached runtime, ``steps`` steps of warm-up, then ``repeat`` times ``steps``
-    timed steps from the same state with every member stamping the phases of every step; the
-    fastest of them (wall time) is kept, as in :func:`bench_engine`. One row per (thread count,
-    member): the mean microseconds a step in each phase (``PHASES``; a wait is the barrier after
-    the phase before it) and the wall time a step; the neighbour-list rebuilds (inside the
-    kernel call but between the stamped steps, or between calls when they sort) and the chunk
-    starts are the difference between the wall time and the team's time."""
+    count a fresh uncached runtime and a Simulation for each of ``balances`` (the team's split,
+    ``backend.balance``), ``steps`` steps of warm-up, then ``repeat`` times ``steps`` timed
+    steps from the same state with every member stamping the phases of every step, the
+    Simulations taking turns (an A/B in the same minutes); the fastest of each (wall time) is
+    kept, as in :func:`bench_engine`. One row per (thread count, balance, member): the mean
+    microseconds a step in each phase (``PHASES``; a wait is the barrier after the phase before
+    it), the wall time a step and the split at the end (member 0's fraction of each split
+    phase, ``Team.split``); the neighbour-list rebuilds (inside the kernel call but between the
+    stamped steps, or between calls when they sort) and the chunk starts are the difference
+    between the wall time and the team's time."""
     from taichi_dem.engine import backend
     from taichi_dem.engine.phase_clock import PHASES, PhaseClock
     from taichi_dem.engine.simulation import Simulation
@@ -153,33 +156,43 @@ def bench_phases(state, threads=(1, 2), steps: int = 2000, repeat: int = 3,
     n = state.n
     rows = []
     for th in threads:
-        cfg = bench_config(n, "cpu", th, "persistent")
-        backend.init("cpu", th, cfg.numerics.precision, offline_cache=False)
-        clock = PhaseClock(th, cfg.numerics.chunk)
-        warned = []
-        sim = Simulation(cfg, state.position, state.box, warn=warned.append, phase_clock=clock)
-        if sim.kernel != "persistent":
-            raise RuntimeError(f"bench --what phases: the persistent kernel does not run here: {warned}")
-        best = (math.inf, None, 0)
+        backend.init("cpu", th, bench_config(n, "cpu", th, "persistent").numerics.precision,
+                     offline_cache=False)
+        sims, warned = {}, []
+        for balance in balances:
+            cfg = bench_config(n, "cpu", th, "persistent", balance)
+            clock = PhaseClock(th, cfg.numerics.chunk)
+            sims[balance] = (Simulation(cfg, state.position, state.box, warn=warned.append,
+                                        phase_clock=clock), clock, cfg)
+            if sims[balance][0].kernel != "persistent":
+                raise RuntimeError(f"bench --what phases: the persistent kernel does not run "
+                                   f"here: {warned}")
+        best = {b: (math.inf, None, 0) for b in balances}
         load0 = os.getloadavg()[0]
         for timed in range(repeat + 1):  # a warm-up (compiles every kernel), then the repeats
-            sim.set_state(state)
-            start_servo(sim, cfg, scene)
-            clock.total_ns[:] = 0
-            clock.counted = 0
-            t = time.perf_counter()
-            sim.run(steps)
-            wall = time.perf_counter() - t
-            if timed and wall < best[0]:
-                best = (wall, clock.per_step_us(), clock.counted)
-        wall, us, counted = best
-        for m in range(th):
-            rows.append({"what": "phases", "scene": scene, "n": n, "threads": th, "member": m,
-                         "steps": counted, "repeat": repeat, "us_per_step_wall": wall / steps * 1e6,
-                         "us_per_step_team": float(us[m].sum()),
-                         **{f"{p}_us": float(us[m, i]) for i, p in enumerate(PHASES)},
-                         "unpinned": warned[0] if warned else None, "machine": machine(),
-                         "load_before": load0, "load_after": os.getloadavg()[0]})
+            for balance in balances:
+                sim, clock, cfg = sims[balance]
+                sim.set_state(state)
+                start_servo(sim, cfg, scene)
+                clock.total_ns[:] = 0
+                clock.counted = 0
+                t = time.perf_counter()
+                sim.run(steps)
+                wall = time.perf_counter() - t
+                if timed and wall < best[balance][0]:
+                    best[balance] = (wall, clock.per_step_us(), clock.counted)
+        for balance in balances:
+            wall, us, counted = best[balance]
+            split = sims[balance][0].team.split()[:, 1].tolist() if th == 2 else None
+            for m in range(th):
+                rows.append({"what": "phases", "scene": scene, "n": n, "threads": th,
+                             "balance": balance, "member": m, "steps": counted,
+                             "repeat": repeat, "us_per_step_wall": wall / steps * 1e6,
+                             "us_per_step_team": float(us[m].sum()),
+                             **{f"{p}_us": float(us[m, i]) for i, p in enumerate(PHASES)},
+                             "split": split, "unpinned": warned[0] if warned else None,
+                             "machine": machine(), "load_before": load0,
+                             "load_after": os.getloadavg()[0]})
     return rows
 
 
@@ -279,7 +292,8 @@ def _print(rows: list[dict], as_json: bool):
                   f"{r['slowest_block_s']:.3f} s, load {r['load_before']:.1f}/{r['load_after']:.1f}")
         elif r["what"] == "phases":
             from taichi_dem.engine.phase_clock import PHASES
-            print(f"phases n={r['n']} threads={r['threads']} member {r['member']}: "
+            print(f"phases n={r['n']} threads={r['threads']} balance={r.get('balance')} "
+                  f"member {r['member']}: "
                   + ", ".join(f"{p} {r[p + '_us']:.1f}" for p in PHASES)
                   + f" us/step; team {r['us_per_step_team']:.1f}, wall {r['us_per_step_wall']:.1f}")
         elif r["what"] == "cost":
@@ -305,6 +319,9 @@ def bench_command(args) -> int:
     if what == "phases" and (args.arch != "cpu" or args.kernel not in ("auto", "persistent")):
         raise ValueError(f"--what phases times the persistent kernel on the CPU (--arch "
                          f"{args.arch}, --kernel {args.kernel}: leave both out)")
+    if args.balance != "adaptive" and (what != "phases" or args.calibrate is not None):
+        raise ValueError(f"--balance {args.balance} is for --what phases (the other rows run "
+                         f"the default, adaptive)")
     if args.scene != "dense" and (what not in ("engine", "phases") or args.calibrate is not None):
         raise ValueError(f"--scene {args.scene} is for --what engine or phases (--calibrate times "
                          f"both scenes; the LAMMPS rows compare the dense one)")
@@ -332,7 +349,8 @@ def bench_command(args) -> int:
         for n in sizes:
             state = relaxed_scene(n, args.relax, "cpu", threads=threads[0],
                                   scene=args.scene).state()
-            emit(bench_phases(state, threads, args.steps, scene=args.scene))
+            balances = ("adaptive", "equal") if args.balance == "both" else (args.balance,)
+            emit(bench_phases(state, threads, args.steps, scene=args.scene, balances=balances))
     if what == "estimate":
         for n in sizes:
             emit([check_estimate(n, th, k, args.steps, args.arch) for th in threads for k in kernels])

@@ -144,11 +144,13 @@ def phases_table(rows: list[dict]) -> str:
     from taichi_dem.engine.phase_clock import PHASES
 
     rows = sorted((r for r in rows if r.get("what") == "phases"),
-                  key=lambda r: (r["n"], r["threads"], r["member"]))
-    head = ["N", "threads", "member"] + list(PHASES) + ["team", "wall"]
-    lines = [[f"{r['n']:,}", str(r["threads"]), str(r["member"])]
+                  key=lambda r: (r["n"], r["threads"], r.get("balance", "equal"), r["member"]))
+    head = ["N", "threads", "balance", "member"] + list(PHASES) + ["team", "wall", "split"]
+    lines = [[f"{r['n']:,}", str(r["threads"]), r.get("balance", "equal"), str(r["member"])]
              + [f"{r[p + '_us']:.1f}" for p in PHASES]
-             + [f"{r['us_per_step_team']:.1f}", f"{r['us_per_step_wall']:.1f}"] for r in rows]
+             + [f"{r['us_per_step_team']:.1f}", f"{r['us_per_step_wall']:.1f}",
+                " / ".join(f"{f:.3f}" for f in r["split"]) if r.get("split") else ""]
+             for r in rows]
     return markdown_table(head, lines)
 
 

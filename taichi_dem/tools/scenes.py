@@ -41,10 +41,12 @@ def dense_scene(n: int, radius: float, packing_fraction: float = 0.8, seed: int 
     return np.mod(pos, box), box
 
 
-def bench_config(n: int, arch: str, threads: int, kernel: str) -> Config:
-    """The default config at ``n`` discs on the given backend (arch, threads, step kernel)."""
+def bench_config(n: int, arch: str, threads: int, kernel: str,
+                 balance: str = "adaptive") -> Config:
+    """The default config at ``n`` discs on the given backend (arch, threads, step kernel, the
+    persistent team's split)."""
     return Config().replace(system={"n": n}, backend={"arch": arch, "threads": threads,
-                                                      "kernel": kernel})
+                                                      "kernel": kernel, "balance": balance})
 
 
 def start_servo(sim, cfg: Config, scene: str = "dense") -> None:
