@@ -121,11 +121,11 @@ def test_phases_table(tmp_path):
     new = [{**row(2, 0, 180.0), "balance": "adaptive", "split": [0.56, 0.5, 0.543]}]
     path = _write(tmp_path / "p.jsonl", old + new)
     text = bench_table.tables(bench_table.read_rows([path]), "phases")
-    lines = [line for line in text.splitlines() if line.startswith("| 9,000")]
-    assert [line.split(" | ")[1:4] for line in lines] == [
+    lines = [line for line in text.splitlines() if line.startswith("| dense | 9,000")]
+    assert [line.split(" | ")[2:5] for line in lines] == [
         ["1", "equal", "0"], ["2", "adaptive", "0"], ["2", "equal", "0"], ["2", "equal", "1"]]
-    assert lines[0] == ("| 9,000 | 1 | equal | 0 | 1.0 | 1.0 | 234.3 | 1.0 | 1.0 | 1.0 | 1.0 | "
-                        "1.0 | 300.0 | 330.0 |  |")
+    assert lines[0] == ("| dense | 9,000 | 1 | equal | 0 | 1.0 | 1.0 | 234.3 | 1.0 | 1.0 | 1.0 | "
+                        "1.0 | 1.0 | 300.0 | 330.0 |  |")
     assert lines[1].endswith("| 0.560 / 0.500 / 0.543 |")
 
 

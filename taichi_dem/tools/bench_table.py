@@ -144,9 +144,12 @@ def phases_table(rows: list[dict]) -> str:
     from taichi_dem.engine.phase_clock import PHASES
 
     rows = sorted((r for r in rows if r.get("what") == "phases"),
-                  key=lambda r: (r["n"], r["threads"], r.get("balance", "equal"), r["member"]))
-    head = ["N", "threads", "balance", "member"] + list(PHASES) + ["team", "wall", "split"]
-    lines = [[f"{r['n']:,}", str(r["threads"]), r.get("balance", "equal"), str(r["member"])]
+                  key=lambda r: (r.get("scene", "dense"), r["n"], r["threads"],
+                                 r.get("balance", "equal"), r["member"]))
+    head = ["scene", "N", "threads", "balance", "member"] + list(PHASES) + ["team", "wall",
+                                                                           "split"]
+    lines = [[r.get("scene", "dense"), f"{r['n']:,}", str(r["threads"]),
+              r.get("balance", "equal"), str(r["member"])]
              + [f"{r[p + '_us']:.1f}" for p in PHASES]
              + [f"{r['us_per_step_team']:.1f}", f"{r['us_per_step_wall']:.1f}",
                 " / ".join(f"{f:.3f}" for f in r["split"]) if r.get("split") else ""]
