@@ -220,7 +220,7 @@ def test_calibrate_writes_a_model_the_estimate_reads(tmp_path, monkeypatch):
     monkeypatch.setattr(bench, "CALIBRATION_N", (60, 120))  # read when calibrate() runs
     path = tmp_path / "cost.json"
     args = argparse.Namespace(what="engine", threads=[1], kernel="serial", calibrate=str(path),
-                              scene="dense",
+                              scene="dense", balance="adaptive",
                               arch="cpu", steps=20, relax=100, n=[9000], scaling=False, json=True)
     monkeypatch.setattr(bench, "scaled_steps", lambda n, steps, relax: (steps, relax))
     assert bench.bench_command(args) == 0

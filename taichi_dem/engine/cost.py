@@ -186,8 +186,8 @@ def auto_kernel(model: CostModel, threads: int, n: int) -> str:
     at the loose one's (:data:`PAIRS_PER_DISC`; of two kernels that both pass, the one with the
     larger gain at the dense packing). A run goes through both, but the loose bench scene (the
     first 500 steps of a run) is not where a run spends its time: the paper's case at N = 9000
-    ran 1.27-1.64x as fast end to end on the persistent kernel on 2 threads (three pairs of
-    runs, 2026-12-22), 1.34-1.77x in its first load step (the compaction from the loose start),
+    ran 1.27-2.00x as fast end to end on the persistent kernel on 2 threads (five pairs of
+    runs, 2026-12-22), 1.34-1.93x in its first load step (the compaction from the loose start),
     where the bench scenes gave 1.0-1.2x loose and 1.6-1.7x dense at 4000 and 16,000 discs
     (README, "Engine benchmark"). "serial" below
     :data:`AUTO_MIN_N` and below the smallest N the model was fitted on (not extrapolated
