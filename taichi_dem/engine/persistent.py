@@ -91,7 +91,8 @@ pinned: dict[tuple, dict] = {}  # per team_key: what pin_workers did (tests, not
 
 @ti.data_oriented
 class Team:
-    """A team of ``size`` persistent threads: arrival counter, watchdog and members' records."""
+    """A team of ``size`` persistent threads: arrival counter, watchdog, members' records and the
+    split of a step's work over them (``balance``: adaptive, module docstring)."""
 
     def __init__(self, size: int, spin_limit: int = RUN_SPINS, balance: bool = False):
         backend.keep_alive(self)
