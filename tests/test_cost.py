@@ -152,6 +152,10 @@ def test_step_kernel_follows_the_calibration_file(tmp_path, monkeypatch):
     assert cost.step_kernel(config.Backend(kernel="persistent", threads=2), 10) == "persistent"
     gpu = config.Config().replace(backend={"arch": "cuda"}).backend
     assert cost.step_kernel(gpu, 10) == "parallel"
+    # a default (CPU) config on a GPU runtime (the engine tests under pytest --arch cuda)
+    assert cost.step_kernel(two, 9000, live_arch="cuda") == "parallel"
+    assert cost.step_kernel(config.Backend(kernel="serial"), 9000, live_arch="cuda") == "serial"
+    assert cost.step_kernel(two, 9000, live_arch="cpu") == cost.step_kernel(two, 9000)
     # the shipped fit (the 2-vCPU development machine): serial at every N on one thread; on two,
     # serial below AUTO_MIN_N and persistent from there (measured: "Engine benchmark")
     monkeypatch.setenv("TAICHI_DEM_COST_FILE", str(tmp_path / "none.json"))

@@ -211,13 +211,16 @@ def auto_kernel(model: CostModel, threads: int, n: int) -> str:
     return best
 
 
-def step_kernel(backend_cfg, n: int, model: CostModel | None = None) -> str:
+def step_kernel(backend_cfg, n: int, model: CostModel | None = None,
+                live_arch: str | None = None) -> str:
     """The step kernel of a Simulation of n discs (config [backend]): "serial" (many steps per
     call, serial loops), "parallel" (one call per step, parallel loops) or "persistent" (many
     steps per call on a team of threads, engine/persistent.py); ``auto`` as in the module
-    docstring, under ``model`` (default :func:`load`)."""
+    docstring, under ``model`` (default :func:`load`). ``live_arch``: the arch Taichi runs on
+    (``backend.current()``), when it is not the config's (an engine test on a GPU builds its
+    Simulations from default configs): ``auto`` picks for a GPU if either is one."""
     if backend_cfg.kernel != "auto":
         return backend_cfg.kernel
-    if backend_cfg.arch != "cpu":
+    if backend_cfg.arch != "cpu" or live_arch not in (None, "cpu"):
         return "parallel"
     return auto_kernel(model or load(), backend_cfg.threads, n)

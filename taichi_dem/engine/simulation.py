@@ -121,7 +121,7 @@ class Simulation:
             raise ValueError(f"position has shape {position.shape}: need (N, 2) with N >= 2")
         self._check_box(np.asarray(box, dtype=np.float64))
         self._warn = warn
-        self.kernel = cost.step_kernel(cfg.backend, n)  # "serial", "parallel" or "persistent"
+        self.kernel = cost.step_kernel(cfg.backend, n, live_arch=backend.current()[0])
         if self.kernel == "persistent":
             problem = persistent.problem(cfg.backend.threads)
             if problem is not None:
@@ -272,8 +272,9 @@ class Simulation:
     @ti.kernel
     def _import_scalars(self, b0: ti.f64, b1: ti.f64, r0: ti.f64, r1: ti.f64, step: ti.i64,
                         time: ti.f64):
-        self.box[None] = ti.Vector([b0, b1])
-        self.rate[None] = ti.Vector([r0, r1])
+        # the run's precision (f32: rounded to nearest, as the assignment would, but said)
+        self.box[None] = ti.cast(ti.Vector([b0, b1]), self.box.dtype)
+        self.rate[None] = ti.cast(ti.Vector([r0, r1]), self.rate.dtype)
         self._step[None] = step
         self._time[None] = time
         self._stop[None] = 0
