@@ -66,7 +66,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="engine and phases: the relaxed dense packing or the loose start of an "
                    "oedometer run (tools/scenes.py)")
     b.add_argument("--json", action="store_true", help="one JSON object per measurement")
-    b.add_argument("--arch", default="cpu")
+    b.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "gpu"], default="cpu",
+                   help="Taichi backend (backend.arch); a GPU arch times the parallel kernel "
+                   "(--kernel auto)")
+    b.add_argument("--precision", choices=["f64", "f32"], nargs="+", default=["f64"],
+                   help="engine and profile: numerics.precision of the timed rows (the scene "
+                   "is relaxed in f64 once)")
     b.add_argument("--kernel", choices=["auto", "serial", "parallel", "persistent", "all"],
                    default="auto", help="step kernel (backend.kernel); all = a row for each")
     b.add_argument("--balance", choices=["adaptive", "equal", "both"], default="adaptive",
@@ -79,11 +84,12 @@ def _parser() -> argparse.ArgumentParser:
                    "write it to FILE (default $TAICHI_DEM_COST_FILE or "
                    "~/.cache/taichi-dem/step_cost.json)")
     b.add_argument("--what", choices=["engine", "cells", "render", "lammps", "estimate", "phases",
-                                      "all"],
+                                      "profile", "all"],
                    default="engine", help="lammps: the same scene in LAMMPS (lmp on the PATH), "
                    "--threads = MPI ranks; estimate: the run-time estimate against the first "
                    "load step run for --steps steps; phases: where the persistent kernel's step "
-                   "goes, per thread and phase (CPU)")
+                   "goes, per thread and phase (CPU); profile: Taichi's kernel profiler, the "
+                   "time of each task of the step kernels (any arch)")
 
     s = sub.add_parser("summary", help="per-load-step table of a run file")
     s.add_argument("run_file")

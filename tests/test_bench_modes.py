@@ -52,7 +52,31 @@ def test_engine_rows_of_the_loose_scene_and_where_it_is_refused(capsys):
 
     for flags in (["--what", "lammps"], ["--calibrate", "x.json"]):
         assert main(["bench", "--n", "100", "--scene", "loose", *flags]) == 2  # before compute
-        assert "--scene loose is for --what engine or phases" in capsys.readouterr().err
+        assert "--scene loose is for --what engine, phases or profile" in capsys.readouterr().err
+
+
+def test_profile_rows_per_task_and_precision(capsys):
+    """--what profile: Taichi's kernel profiler on the parallel kernel, f64 and f32 from the
+    same relaxed state; the per-step tasks of the parallel kernel launch once a step, the
+    shares add to one, and the tasks' time fits inside the wall time."""
+    rows = _rows(["--what", "profile", "--n", "150", "--steps", "30", "--relax", "100",
+                  "--threads", "1", "--kernel", "parallel", "--precision", "f64", "f32"])
+    for precision in ("f64", "f32"):
+        mine = [r for r in rows if r["precision"] == precision]
+        tasks = [r for r in mine if r["task"] != "(wall)"]
+        (wall,) = [r for r in mine if r["task"] == "(wall)"]
+        assert all(r["what"] == "profile" and r["kernel"] == "parallel" and r["n"] == 150
+                   and r["steps"] == 30 and r["arch"] == "cpu" for r in mine)
+        step_tasks = [r for r in tasks if r["task"].startswith("_step_parallel")]
+        assert len(step_tasks) >= 3 and all(r["launches_per_step"] == 1 for r in step_tasks)
+        assert sum(r["share"] for r in tasks) == pytest.approx(1.0, rel=1e-9)
+        assert all(r["us_per_step"] >= 0 for r in tasks)
+        assert sum(r["us_per_step"] for r in tasks) == pytest.approx(wall["tasks_us_per_step"])
+        assert 0 < wall["tasks_us_per_step"] <= wall["us_per_step"]
+    from taichi_dem.cli import main
+
+    assert main(["bench", "--what", "cells", "--precision", "f32"]) == 2  # before compute
+    assert "--precision f32 is for --what engine or profile" in capsys.readouterr().err
 
 
 def test_estimate_rows():

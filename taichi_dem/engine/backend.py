@@ -40,14 +40,16 @@ class ArchUnavailable(ValueError):
 
 
 def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: bool = False,
-         offline_cache: bool = True) -> None:
+         offline_cache: bool = True, kernel_profiler: bool = False) -> None:
     """Initialise Taichi: arch "cpu" | "cuda" | "vulkan" | "gpu" (any GPU backend), CPU thread
     count, f64 | f32; ``offline_cache`` off for kernels that must not be cached
-    (``phase_clock.py``). Raises :class:`ArchUnavailable` (and leaves Taichi uninitialised) when
+    (``phase_clock.py``); ``kernel_profiler``: Taichi times every task of every kernel launch
+    (``bench --what profile``; slower). Raises :class:`ArchUnavailable` (and leaves Taichi uninitialised) when
     Taichi would run a GPU arch on the CPU because the device or driver is missing."""
     global _current, _generation
     mode = compile_mode()
-    key = (arch, threads, precision, debug, mode) + (() if offline_cache else ("uncached",))
+    key = (arch, threads, precision, debug, mode) + (() if offline_cache else ("uncached",)) \
+        + (("profiled",) if kernel_profiler else ())
     if _current == key:
         return
     archs = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan, "gpu": ti.gpu}
@@ -57,7 +59,8 @@ def init(arch: str = "cpu", threads: int = 1, precision: str = "f64", *, debug: 
         raise ValueError(f"precision = {precision!r}: allowed 'f64' or 'f32'")
     fp = ti.f64 if precision == "f64" else ti.f32
     kwargs = dict(arch=archs[arch], default_fp=fp, default_ip=ti.i32, debug=debug,
-                  log_level=ti.WARN, offline_cache=offline_cache, **COMPILE_MODES[mode])
+                  log_level=ti.WARN, offline_cache=offline_cache, kernel_profiler=kernel_profiler,
+                  **COMPILE_MODES[mode])
     if arch == "cpu":
         kwargs["cpu_max_num_threads"] = threads
     # numpy's BLAS (OpenBLAS: pthreads that spin after each call) and any OpenMP pool run on one
@@ -105,7 +108,8 @@ def keep_alive(obj) -> None:
 
 
 def current() -> tuple | None:
-    """(arch, threads, precision, debug, compile mode) of the live Taichi runtime, or None."""
+    """(arch, threads, precision, debug, compile mode) of the live Taichi runtime, then
+    "uncached" and "profiled" where :func:`init` was asked so; None before :func:`init`."""
     return _current
 
 

@@ -21,8 +21,12 @@ the code measured: :func:`source_version`).
   runs (:func:`check_estimate`) at each N.
 * ``--what phases``: where the persistent kernel's step goes, per team member and phase
   (:func:`bench_phases`, CPU only).
-* ``--scene loose`` (engine and phases): the loose start of an oedometer run instead of
-  the dense packing (:mod:`taichi_dem.tools.scenes`).
+* ``--what profile``: where a step kernel's time goes on any arch, task by task, by Taichi's
+  kernel profiler (:func:`bench_profile`; the GPU's counterpart of ``phases``).
+* ``--scene loose`` (engine, phases and profile): the loose start of an oedometer run instead
+  of the dense packing (:mod:`taichi_dem.tools.scenes`).
+* ``--precision f64 f32`` (engine and profile): a row per precision from the same relaxed
+  state; ``--arch cuda`` (or another GPU arch) times the GPU (rows name it: :func:`machine`).
 """
 
 from __future__ import annotations
@@ -50,15 +54,28 @@ CALIBRATION_N = (60, 250, 1000, 4000, 16000, 64000)
 BLOCKS = 10  # timed blocks of check_estimate
 
 
-def machine() -> str:
-    """CPU model and CPU count of this machine (for the rows and the calibration file)."""
+def machine(arch: str = "cpu") -> str:
+    """CPU model and CPU count of this machine (for the rows and the calibration file), after
+    the GPU's name (``nvidia-smi``) when ``arch`` is not the CPU."""
     model = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as f:
             model = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    return f"{model}, {len(os.sched_getaffinity(0))} CPUs"
+    cpu = f"{model}, {len(os.sched_getaffinity(0))} CPUs"
+    return cpu if arch == "cpu" else f"{gpu_name()} ({arch}); {cpu}"
+
+
+def gpu_name() -> str:
+    """The first GPU's name and memory as ``nvidia-smi`` reports them, or "GPU (unnamed)"."""
+    try:
+        out = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.total,driver_version",
+                              "--format=csv,noheader"], capture_output=True, text=True,
+                             timeout=60, check=True).stdout.strip().splitlines()
+    except (OSError, subprocess.SubprocessError):
+        return "GPU (unnamed)"
+    return out[0].strip() if out else "GPU (unnamed)"
 
 
 def source_version(where: str | None = None) -> str | None:
@@ -88,11 +105,16 @@ def scaled_steps(n: int, steps: int, relax: int) -> tuple[int, int]:
 
 
 def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch: str = "cpu",
-                 kernels=("auto",), scene: str = "dense", reuse=None) -> list[dict]:
-    """One measurement dict per (thread count, kernel) on ``state`` (see module docstring).
-    ``reuse``: (Simulation, thread count) of one built for this N on the current backend (the
-    relaxed scene's): the first row it fits (same threads, same serial or parallel kernel)
-    runs on it instead of compiling a new one; its ``compile_s`` is then the first step alone."""
+                 kernels=("auto",), scene: str = "dense", reuse=None,
+                 precision: str = "f64") -> list[dict]:
+    """One measurement dict per (thread count, kernel) on ``state`` (see module docstring), in
+    ``precision``. ``reuse``: (Simulation, thread count) of one built for this N on the current
+    backend (the relaxed scene's): the first row it fits (same threads, precision and serial
+    or parallel kernel) runs on it instead of compiling a new one; its ``compile_s`` is then
+    the first step alone. The clock stops after ``ti.sync()`` (a GPU runs kernels
+    asynchronously)."""
+    import taichi as ti
+
     from taichi_dem.engine import backend
     from taichi_dem.engine.simulation import Simulation
 
@@ -100,8 +122,10 @@ def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch
     results = []
     for th in threads:
         for kernel in kernels:
-            cfg = bench_config(n, arch, th, kernel)
-            backend.init(arch, th, cfg.numerics.precision)
+            cfg = bench_config(n, arch, th, kernel, precision=precision)
+            live = backend.current()
+            backend.init(arch, th, precision)
+            reuse = reuse if live == backend.current() else None  # a new runtime: not valid
             load0 = os.getloadavg()[0]
             t0 = time.perf_counter()
             if reuse is not None and reuse[1] == th and reuse[0].kernel != "persistent" and \
@@ -112,24 +136,28 @@ def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch
             sim.set_state(state)
             start_servo(sim, cfg, scene)
             sim.run(1)
+            ti.sync()
             compile_s = time.perf_counter() - t0
             sim.run(steps)  # warm-up: list rebuilds and disc sorts compiled too
             best = math.inf
             r0 = sim.nl.rebuilds
             for _ in range(repeat):
+                ti.sync()
                 t = time.perf_counter()
                 sim.run(steps)
+                ti.sync()
                 best = min(best, time.perf_counter() - t)
             c = sim.contacts()
             results.append({
                 "what": "engine", "scene": scene, "n": n, "threads": th, "arch": arch,
-                "kernel_asked": kernel, "kernel": sim.kernel, "steps": steps,
+                "precision": precision, "kernel_asked": kernel, "kernel": sim.kernel,
+                "steps": steps,
                 "steps_per_s": steps / best, "particle_steps_per_s": n * steps / best,
                 "us_per_step": best / steps * 1e6, "compile_s": compile_s,
                 "mean_contacts": 2 * len(c.pairs) / n, "pairs_listed": int(sim.nl.npairs[None]),
                 "rebuilds_per_1000_steps": 1000 * (sim.nl.rebuilds - r0) / (repeat * steps),
                 "packing_fraction": n * math.pi * cfg.physics.radius**2 / float(np.prod(sim.state(False).box)),
-                "dt_s": sim.dt, "machine": machine(), "compile": backend.compile_mode(),
+                "dt_s": sim.dt, "machine": machine(arch), "compile": backend.compile_mode(),
                 "load_before": load0,
                 "load_after": os.getloadavg()[0],
             })
@@ -193,6 +221,60 @@ def bench_phases(state, threads=(1, 2), steps: int = 2000, repeat: int = 3,
                              "split": split, "unpinned": warned[0] if warned else None,
                              "machine": machine(), "load_before": load0,
                              "load_after": os.getloadavg()[0]})
+    return rows
+
+
+def bench_profile(state, threads=(1,), steps: int = 2000, arch: str = "cpu", kernels=("auto",),
+                  scene: str = "dense", precision: str = "f64") -> list[dict]:
+    """Where a step kernel's time goes, by Taichi's kernel profiler (any arch; on the CPU the
+    persistent kernel's phases are ``bench_phases``'s): for each (thread count, kernel) a fresh
+    runtime with the profiler on, a Simulation loaded with ``state``, ``steps`` steps of warm-up,
+    then ``steps`` profiled steps. One row per Taichi task (an offloaded loop of a kernel: the
+    profiler's name, e.g. ``_advance_parallel_c80_0_kernel_3_range_for``): its launches and
+    microseconds a step and its share of the tasks' total, then a row ``task = "(wall)"`` with
+    the wall time a step (launch and Python costs are the difference). The profiler's timers
+    slow the step; the engine rows are the speed."""
+    import taichi as ti
+    from taichi.lang import impl
+
+    from taichi_dem.engine import backend
+    from taichi_dem.engine.simulation import Simulation
+
+    n = state.n
+    rows = []
+    for th in threads:
+        for kernel in kernels:
+            cfg = bench_config(n, arch, th, kernel, precision=precision)
+            backend.init(arch, th, precision, kernel_profiler=True)
+            sim = Simulation(cfg, state.position, state.box, warn=lambda *a: None)
+            sim.set_state(state)
+            start_servo(sim, cfg, scene)
+            sim.run(steps)  # warm-up: every kernel compiled
+            ti.sync()
+            ti.profiler.clear_kernel_profiler_info()
+            t = time.perf_counter()
+            sim.run(steps)
+            ti.sync()
+            wall = time.perf_counter() - t
+            prog = impl.get_runtime().prog
+            prog.sync_kernel_profiler()
+            prog.update_kernel_profiler()
+            tasks: dict[str, list] = {}
+            for rec in prog.get_kernel_profiler_records():
+                tasks.setdefault(rec.name, []).append(rec.kernel_time)  # ms
+            total = sum(sum(v) for v in tasks.values())
+            base = {"what": "profile", "scene": scene, "n": n, "threads": th, "arch": arch,
+                    "precision": precision, "kernel_asked": kernel, "kernel": sim.kernel,
+                    "steps": steps, "machine": machine(arch)}
+            for name, ms in sorted(tasks.items(), key=lambda kv: -sum(kv[1])):
+                rows.append({**base, "task": name, "launches_per_step": len(ms) / steps,
+                             "us_per_step": sum(ms) * 1e3 / steps,
+                             "share": sum(ms) / total if total else None})
+            rows.append({**base, "task": "(wall)", "launches_per_step": None,
+                         "us_per_step": wall * 1e6 / steps, "share": None,
+                         "tasks_us_per_step": total * 1e3 / steps})
+            ti.profiler.clear_kernel_profiler_info()
+    backend.init(arch, threads[0], precision)  # the profiler off again
     return rows
 
 
@@ -296,6 +378,12 @@ def _print(rows: list[dict], as_json: bool):
                   f"member {r['member']}: "
                   + ", ".join(f"{p} {r[p + '_us']:.1f}" for p in PHASES)
                   + f" us/step; team {r['us_per_step_team']:.1f}, wall {r['us_per_step_wall']:.1f}")
+        elif r["what"] == "profile":
+            print(f"profile n={r['n']} {r['arch']} {r['precision']} threads={r['threads']} "
+                  f"kernel={r['kernel']} {r['task']}: {r['us_per_step']:.2f} us/step"
+                  + (f" ({r['share']:.1%}, {r['launches_per_step']:.3g} launches/step)"
+                     if r["task"] != "(wall)" else
+                     f" (the tasks {r['tasks_us_per_step']:.2f})"))
         elif r["what"] == "cost":
             print(f"cost {r['kernel']} threads={r['threads']}: {r['overhead_s'] * 1e6:.2f} us/step "
                   f"+ {r['per_disc_s'] * 1e9:.2f} ns/disc + {r['per_pair_s'] * 1e9:.2f} ns/pair")
@@ -319,11 +407,16 @@ def bench_command(args) -> int:
     if what == "phases" and (args.arch != "cpu" or args.kernel not in ("auto", "persistent")):
         raise ValueError(f"--what phases times the persistent kernel on the CPU (--arch "
                          f"{args.arch}, --kernel {args.kernel}: leave both out)")
+    precisions = tuple(dict.fromkeys(getattr(args, "precision", None) or ("f64",)))
+    if precisions != ("f64",) and (what not in ("engine", "profile") or args.calibrate is not None):
+        raise ValueError(f"--precision {' '.join(precisions)} is for --what engine or profile "
+                         f"(the other measurements run f64)")
     if args.balance != "adaptive" and (what != "phases" or args.calibrate is not None):
         raise ValueError(f"--balance {args.balance} is for --what phases (the other rows run "
                          f"the default, adaptive)")
-    if args.scene != "dense" and (what not in ("engine", "phases") or args.calibrate is not None):
-        raise ValueError(f"--scene {args.scene} is for --what engine or phases (--calibrate times "
+    if args.scene != "dense" and (what not in ("engine", "phases", "profile")
+                                  or args.calibrate is not None):
+        raise ValueError(f"--scene {args.scene} is for --what engine, phases or profile (--calibrate times "
                          f"both scenes; the LAMMPS rows compare the dense one)")
     stamp = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": source_version()}
 
@@ -336,13 +429,19 @@ def bench_command(args) -> int:
         path = args.calibrate or cost.default_path()
         atomic_write_bytes(path, (json.dumps(model.to_json(), indent=1) + "\n").encode())
         emit([{"what": "cost", **c, "file": str(path)} for c in model.to_json()["costs"]])
-    elif what in ("engine", "all", "lammps"):
+    elif what in ("engine", "all", "lammps", "profile"):
         for n in sizes:
             steps, relax = scaled_steps(n, args.steps, args.relax) if args.scaling else (args.steps, args.relax)
             relaxed = relaxed_scene(n, relax, args.arch, threads=threads[0], scene=args.scene)
             state = relaxed.state()
-            emit(bench_engine(state, threads, steps, arch=args.arch, kernels=kernels,
-                              scene=args.scene, reuse=(relaxed, threads[0])))
+            for precision in precisions:
+                if what == "profile":
+                    emit(bench_profile(state, threads, steps, arch=args.arch, kernels=kernels,
+                                       scene=args.scene, precision=precision))
+                    continue
+                emit(bench_engine(state, threads, steps, arch=args.arch, kernels=kernels,
+                                  scene=args.scene, reuse=(relaxed, threads[0]),
+                                  precision=precision))
             if what == "lammps":
                 emit(bench_lammps(state, ranks=threads, steps=steps))
     if what == "phases":

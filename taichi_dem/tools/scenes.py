@@ -42,11 +42,12 @@ def dense_scene(n: int, radius: float, packing_fraction: float = 0.8, seed: int 
 
 
 def bench_config(n: int, arch: str, threads: int, kernel: str,
-                 balance: str = "adaptive") -> Config:
+                 balance: str = "adaptive", precision: str = "f64") -> Config:
     """The default config at ``n`` discs on the given backend (arch, threads, step kernel, the
-    persistent team's split)."""
+    persistent team's split) and floating-point precision."""
     return Config().replace(system={"n": n}, backend={"arch": arch, "threads": threads,
-                                                      "kernel": kernel, "balance": balance})
+                                                      "kernel": kernel, "balance": balance},
+                            numerics={"precision": precision})
 
 
 def start_servo(sim, cfg: Config, scene: str = "dense") -> None:
