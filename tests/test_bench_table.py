@@ -129,6 +129,28 @@ def test_phases_table(tmp_path):
     assert lines[1].endswith("| 0.560 / 0.500 / 0.543 |")
 
 
+def test_profile_table(tmp_path):
+    def row(kernel, task, us, launches):
+        return {"what": "profile", "arch": "cpu", "precision": "f64", "n": 9000, "threads": 2,
+                "kernel": kernel, "task": task, "us_per_step": us, "launches_per_step": launches,
+                "share": None}
+    rows = [row("parallel", "_step_parallel_c128_3_kernel_3_range_for", 96.0, 1.0),
+            row("parallel", "_step_parallel_c128_3_kernel_0_serial", 2.0, 1.0),
+            row("parallel", "half_list_c92_11_kernel_1_range_for", 3.5, 0.5),
+            row("parallel", "bin_c90_11_kernel_0_serial", 0.5, 0.5),
+            {**row("parallel", "(wall)", 250.0, None), "tasks_us_per_step": 102.0},
+            row("serial", "_advance_serial_c124_4_kernel_0_serial", 64.0, 0.01),
+            {**row("serial", "(wall)", 66.0, None), "tasks_us_per_step": 64.0}]
+    path = _write(tmp_path / "profile.jsonl", rows)
+    text = bench_table.tables(bench_table.read_rows([path]), "profile")
+    lines = [line for line in text.splitlines() if line.startswith("| cpu |")]
+    assert lines == [  # kernels in ORDER (serial first), tasks costliest first
+        "| cpu | f64 | 9,000 | 2 | serial | 66.0 | 64.0 | 0.97 | 0.01 | _advance_serial #0 serial 64.0 |",
+        "| cpu | f64 | 9,000 | 2 | parallel | 250.0 | 102.0 | 0.41 | 3.00 | _step_parallel #3 "
+        "range_for 96.0; half_list #1 range_for 3.5; _step_parallel #0 serial 2.0 |"]
+    assert bench_table.task_label("snode_reader_70_kernel_0_serial") == "snode_reader_70_kernel_0_serial"
+
+
 def test_runs_table_from_load_step_rows(tmp_path):
     def run(name, walls, steps=(100, 50)):
         rows = [{"index": k, "steps": s, "wall_s": w, "e": 1.0}

@@ -225,11 +225,13 @@ def bench_phases(state, threads=(1, 2), steps: int = 2000, repeat: int = 3,
 
 
 def bench_profile(state, threads=(1,), steps: int = 2000, arch: str = "cpu", kernels=("auto",),
-                  scene: str = "dense", precision: str = "f64") -> list[dict]:
+                  scene: str = "dense", precision: str = "f64", repeat: int = 3) -> list[dict]:
     """Where a step kernel's time goes, by Taichi's kernel profiler (any arch; on the CPU the
     persistent kernel's phases are ``bench_phases``'s): for each (thread count, kernel) a fresh
     runtime with the profiler on, a Simulation loaded with ``state``, ``steps`` steps of warm-up,
-    then ``steps`` profiled steps. One row per Taichi task (an offloaded loop of a kernel: the
+    then ``repeat`` times ``steps`` profiled steps, of which the fastest (wall time) is kept
+    (the profiler's runtime has its own kernel cache: a kernel first used in a repeat, the
+    sorting rebuild say, compiles there). One row per Taichi task (an offloaded loop of a kernel: the
     profiler's name, e.g. ``_advance_parallel_c80_0_kernel_3_range_for``): its launches and
     microseconds a step and its share of the tasks' total, then a row ``task = "(wall)"`` with
     the wall time a step (launch and Python costs are the difference). The profiler's timers
@@ -249,23 +251,26 @@ def bench_profile(state, threads=(1,), steps: int = 2000, arch: str = "cpu", ker
             sim = Simulation(cfg, state.position, state.box, warn=lambda *a: None)
             sim.set_state(state)
             start_servo(sim, cfg, scene)
-            sim.run(steps)  # warm-up: every kernel compiled
-            ti.sync()
-            ti.profiler.clear_kernel_profiler_info()
-            t = time.perf_counter()
-            sim.run(steps)
-            ti.sync()
-            wall = time.perf_counter() - t
+            sim.run(steps)  # warm-up: the step kernel compiled
             prog = impl.get_runtime().prog
-            prog.sync_kernel_profiler()
-            prog.update_kernel_profiler()
-            tasks: dict[str, list] = {}
-            for rec in prog.get_kernel_profiler_records():
-                tasks.setdefault(rec.name, []).append(rec.kernel_time)  # ms
+            wall, tasks = math.inf, {}
+            for _ in range(repeat):
+                ti.sync()
+                ti.profiler.clear_kernel_profiler_info()
+                t = time.perf_counter()
+                sim.run(steps)
+                ti.sync()
+                took = time.perf_counter() - t
+                prog.sync_kernel_profiler()
+                prog.update_kernel_profiler()
+                if took < wall:
+                    wall, tasks = took, {}
+                    for rec in prog.get_kernel_profiler_records():
+                        tasks.setdefault(rec.name, []).append(rec.kernel_time)  # ms
             total = sum(sum(v) for v in tasks.values())
             base = {"what": "profile", "scene": scene, "n": n, "threads": th, "arch": arch,
                     "precision": precision, "kernel_asked": kernel, "kernel": sim.kernel,
-                    "steps": steps, "machine": machine(arch)}
+                    "steps": steps, "repeat": repeat, "machine": machine(arch)}
             for name, ms in sorted(tasks.items(), key=lambda kv: -sum(kv[1])):
                 rows.append({**base, "task": name, "launches_per_step": len(ms) / steps,
                              "us_per_step": sum(ms) * 1e3 / steps,

@@ -10,7 +10,9 @@ the start of a real run against the step cost model and the run-time estimate. L
 (``bench --what lammps``) give one line per bench invocation: our fastest kernel on each thread
 count beside LAMMPS on as many MPI ranks, and how far the two codes' forces on the same state
 are apart. Phase rows (``bench --what phases``) give where each team member's step goes.
-Load-step rows of whole runs (``taichi-dem summary RUN.h5 --json``, a file per run) give the
+Profile rows (``bench --what profile``) give a line per step kernel: the wall time a step, the
+tasks' time in it (the rest is launches, Python and the thread pool's dispatch), the task
+launches a step and the three costliest tasks. Load-step rows of whole runs (``taichi-dem summary RUN.h5 --json``, a file per run) give the
 runs end to end: a line per load step with each run's wall time and the first run's over it.
 ``--table`` picks one kind (engine rows saved with LAMMPS rows repeat an N per
 invocation, so their engine table would keep only the last).
@@ -21,12 +23,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 
 from taichi_dem.tools.markdown import table as markdown_table
 
 ORDER = ("serial", "persistent", "parallel")
-KINDS = ("engine", "estimate", "lammps", "phases", "runs")
+KINDS = ("engine", "estimate", "lammps", "phases", "profile", "runs")
 
 
 def read_rows(paths) -> list[dict]:
@@ -157,6 +160,35 @@ def phases_table(rows: list[dict]) -> str:
     return markdown_table(head, lines)
 
 
+def task_label(name: str) -> str:
+    """A Taichi profiler task name without its compile counters:
+    ``_step_parallel_c128_3_kernel_3_range_for`` -> ``_step_parallel #3 range_for``."""
+    m = re.fullmatch(r"(.+?)_c\d+_\d+_kernel_(\d+)_(\w+)", name)
+    return f"{m[1]} #{m[2]} {m[3]}" if m else name
+
+
+def profile_table(rows: list[dict]) -> str:
+    """Markdown: a line per (arch, precision, N, threads, kernel) of the profile rows."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        if r.get("what") == "profile":
+            key = (r["arch"], r["precision"], r["n"], r["threads"], ORDER.index(r["kernel"]))
+            groups.setdefault(key, []).append(r)
+    head = ["arch", "precision", "N", "threads", "kernel", "wall (us a step)",
+            "tasks (us a step)", "tasks / wall", "task launches a step", "costliest tasks (us a step)"]
+    lines = []
+    for key in sorted(groups):
+        wall = next(r for r in groups[key] if r["task"] == "(wall)")
+        tasks = sorted((r for r in groups[key] if r["task"] != "(wall)"),
+                       key=lambda r: -r["us_per_step"])
+        top = "; ".join(f"{task_label(r['task'])} {r['us_per_step']:.1f}" for r in tasks[:3])
+        lines.append([key[0], key[1], f"{key[2]:,}", str(key[3]), ORDER[key[4]],
+                      f"{wall['us_per_step']:.1f}", f"{wall['tasks_us_per_step']:.1f}",
+                      f"{wall['tasks_us_per_step'] / wall['us_per_step']:.2f}",
+                      f"{sum(r['launches_per_step'] for r in tasks):.2f}", top])
+    return markdown_table(head, lines)
+
+
 def _is_load_step(row: dict) -> bool:
     return "what" not in row and {"index", "steps", "wall_s"} <= row.keys()
 
@@ -210,11 +242,14 @@ def tables(rows: list[dict], kind: str | None = None) -> str:
     if kind in (None, "phases") and any(r.get("what") == "phases" for r in rows):
         out.append("where the persistent kernel's step goes (us a step; a wait is the barrier "
                    "after the phase before it)\n\n" + phases_table(rows))
+    if kind in (None, "profile") and any(r.get("what") == "profile" for r in rows):
+        out.append("where a step kernel's time goes (Taichi's kernel profiler; its timers slow "
+                   "the step)\n\n" + profile_table(rows))
     if kind in (None, "runs") and any(_is_load_step(r) for r in rows):
         out.append("runs end to end (wall seconds of each load step; steps of the first run)\n\n"
                    + runs_table(rows))
     if not out:
-        raise ValueError(f"no {kind or 'engine, estimate, lammps, phases or load-step'} rows in "
+        raise ValueError(f"no {kind or 'engine, estimate, lammps, phases, profile or load-step'} rows in "
                          "the files")
     return "\n".join(out)  # each table ends in a newline
 
