@@ -28,13 +28,13 @@ for part in $parts; do
 done
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1 MPLBACKEND=Agg
+py=${PYTHON:-python3}
 site=/tmp/taichi-dem-site
 if compgen -G ".whl/*.whl" > /dev/null && [ ! -d "$site/taichi" ]; then
-    python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
+    $py -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
         --target "$site" .whl/*.whl || exit 3
 fi
 [ -d "$site" ] && export PYTHONPATH="$site:$PWD" || export PYTHONPATH="$PWD"
-py=${PYTHON:-python3}
 arch=${GPU_CHECK_ARCH:-cuda}
 bench_specs=${GPU_CHECK_BENCH:-"9000:2000:20000 90000:1000:5000 1000000:300:3000"}
 profile_specs=${GPU_CHECK_PROFILE:-"9000:1000:20000 1000000:100:3000"}
