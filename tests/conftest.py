@@ -54,13 +54,18 @@ def engine_arch(config) -> str:
     return config.getoption("--arch")
 
 
+def pytest_ignore_collect(collection_path, config):
+    """With ``--arch`` other than cpu, the test files but the engine test files and
+    tests/test_gpu.py are not even imported (a GPU machine may lack the packages of the
+    others: gsd, ase, shapely, ...)."""
+    name = collection_path.name
+    if engine_arch(config) != "cpu" and name.startswith("test_") and name.endswith(".py"):
+        return collection_path.stem not in ENGINE_TESTS + ("test_gpu",)
+    return None
+
+
 def pytest_collection_modifyitems(config, items):
-    """Group the tests of a module that share a module-scoped fixture (module docstring); with
-    ``--arch`` other than cpu, keep the engine test files and tests/test_gpu.py alone."""
-    if engine_arch(config) != "cpu":
-        keep = [i for i in items if i.module.__name__ in ENGINE_TESTS + ("test_gpu",)]
-        config.hook.pytest_deselected(items=[i for i in items if i not in keep])
-        items[:] = keep
+    """Group the tests of a module that share a module-scoped fixture (module docstring)."""
     for item in items:
         info = getattr(item, "_fixtureinfo", None)  # the fixtures of the test's closure
         if info and any(d and d[-1].scope == "module" for d in info.name2fixturedefs.values()):
