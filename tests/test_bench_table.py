@@ -37,6 +37,22 @@ def test_engine_table_names_the_fastest_kernel_per_thread_count(tmp_path):
     assert "engine, loose scene" in text and "| 300 | 2.50 | 1.00 M |" in text
 
 
+def test_engine_tables_per_arch_and_precision(tmp_path):
+    """f64 and f32 rows of one N and kernel (bench --precision f64 f32), and GPU rows, each get
+    their own table: none overwrites another."""
+    rows = [_engine(9000, 1, "serial", 24e6), {**_engine(9000, 1, "serial", 27e6), "precision": "f32"},
+            {**_engine(9000, 1, "parallel", 300e6), "arch": "cuda", "precision": "f64"},
+            {**_engine(9000, 1, "parallel", 500e6), "arch": "cuda", "precision": "f32"}]
+    text = bench_table.tables(bench_table.read_rows([_write(tmp_path / "r.jsonl", rows)]), "engine")
+    blocks = text.split("engine, ")[1:]
+    assert [b.splitlines()[0].split(" (")[0] for b in blocks] == [
+        "dense scene", "dense scene, cpu, f32", "dense scene, cuda, f64", "dense scene, cuda, f32"]
+    assert "| 9,000 | 2.50 | 24.00 M | serial (1.00) |" in blocks[0]
+    assert "| 9,000 | 2.50 | 27.00 M | serial (1.00) |" in blocks[1]
+    assert "| 9,000 | 2.50 | 300.00 M | parallel |" in blocks[2]  # no serial kernel to compare
+    assert "| 9,000 | 2.50 | 500.00 M | parallel |" in blocks[3]
+
+
 def test_estimate_table_and_errors(tmp_path):
     est = {"what": "estimate", "n": 9000, "threads": 2, "kernel": "persistent",
            "pairs_per_disc": 0.93, "us_per_step_measured": 810.0, "us_per_step_model": 600.0,

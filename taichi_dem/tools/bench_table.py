@@ -3,7 +3,7 @@
 ``python -m taichi_dem.tools.bench_table ROWS.jsonl [ROWS2.jsonl ...]``
 
 Lines that are not JSON objects (Taichi's banner on stdout) are skipped. Engine rows give one
-table per scene: a row per N, a column per (threads, kernel) in M particle-steps/s, and the
+table per scene, arch and precision: a row per N, a column per (threads, kernel) in M particle-steps/s, and the
 fastest kernel on each thread count with its speed over the serial kernel on one thread (where
 each kernel wins). Estimate rows (``bench --what estimate``) give the measured cost per step of
 the start of a real run against the step cost model and the run-time estimate. LAMMPS rows
@@ -49,9 +49,16 @@ def read_rows(paths) -> list[dict]:
     return rows
 
 
-def engine_table(rows: list[dict], scene: str) -> str:
-    """Markdown: N x (threads, kernel) particle-steps/s of the engine rows of ``scene``."""
-    rows = [r for r in rows if r.get("what") == "engine" and r["scene"] == scene]
+def _setting(row: dict) -> tuple[str, str, str]:
+    """(scene, arch, precision) of an engine row (rows from before the arch and precision
+    keys: the CPU in f64)."""
+    return row["scene"], row.get("arch", "cpu"), row.get("precision", "f64")
+
+
+def engine_table(rows: list[dict], scene: str, arch: str = "cpu", precision: str = "f64") -> str:
+    """Markdown: N x (threads, kernel) particle-steps/s of the engine rows of ``scene`` on
+    ``arch`` in ``precision``."""
+    rows = [r for r in rows if r.get("what") == "engine" and _setting(r) == (scene, arch, precision)]
     cols = sorted({(r["threads"], r["kernel"]) for r in rows}, key=lambda c: (c[0], ORDER.index(c[1])))
     threads = sorted({t for t, _ in cols})
     cell = {(r["n"], r["threads"], r["kernel"]): r["particle_steps_per_s"] for r in rows}
@@ -231,9 +238,12 @@ def tables(rows: list[dict], kind: str | None = None) -> str:
         raise ValueError(f"table kind {kind!r}: allowed {KINDS}")
     out = []
     if kind in (None, "engine"):
-        for scene in sorted({r["scene"] for r in rows if r.get("what") == "engine"}):
-            out.append(f"engine, {scene} scene (particle-steps/s; columns: kernel, threads)\n\n"
-                       + engine_table(rows, scene))
+        settings = {_setting(r) for r in rows if r.get("what") == "engine"}
+        for scene, arch, precision in sorted(settings, key=lambda s: (s[0], s[1] != "cpu", s[1],
+                                                                       s[2] != "f64")):
+            where = "" if (arch, precision) == ("cpu", "f64") else f", {arch}, {precision}"
+            out.append(f"engine, {scene} scene{where} (particle-steps/s; columns: kernel, "
+                       "threads)\n\n" + engine_table(rows, scene, arch, precision))
     if kind in (None, "estimate") and any(r.get("what") == "estimate" for r in rows):
         out.append("estimate against the start of real runs\n\n" + estimate_table(rows))
     if kind in (None, "lammps") and any(r.get("what") == "lammps" for r in rows):
