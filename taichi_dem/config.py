@@ -134,6 +134,12 @@ class Backend:
     # the persistent kernel's split of a step's work over its team: "adaptive" follows the
     # members' speeds (engine/persistent.py), "equal" keeps equal slices; the same results
     balance: str = "adaptive"
+    # how the parallel kernel sums the stress and kinetic energy every controller.interval
+    # steps: "serial" in one loop (one thread: the order, so the bits, of the serial and
+    # persistent kernels), "blocks" over SUM_BLOCKS fixed slices of the pairs and discs in
+    # parallel, then the slices' sums in order (deterministic; equal to "serial" to rounding
+    # only), "auto" = blocks on a GPU arch, serial on the CPU (engine/simulation.py)
+    sums: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -201,6 +207,7 @@ _CHOICES = {
     ("backend", "arch"): ("cpu", "cuda", "vulkan", "gpu"),
     ("backend", "kernel"): ("auto", "serial", "parallel", "persistent"),
     ("backend", "balance"): ("adaptive", "equal"),
+    ("backend", "sums"): ("auto", "serial", "blocks"),
 }
 _MIN_INT = {
     ("system", "n"): 2, ("numerics", "pair_capacity"): 1, ("numerics", "sort_every"): 1,
@@ -273,6 +280,9 @@ def _check_config(cfg: Config) -> None:
     if cfg.backend.kernel == "persistent" and cfg.backend.arch != "cpu":
         raise ConfigError(f"[backend] kernel = 'persistent' with arch = {cfg.backend.arch!r}: the "
                           "persistent kernel runs on the CPU only (arch = 'cpu')")
+    if cfg.backend.sums == "blocks" and cfg.backend.kernel in ("serial", "persistent"):
+        raise ConfigError(f"[backend] sums = 'blocks' with kernel = {cfg.backend.kernel!r}: the "
+                          "block sums are the parallel kernel's (kernel = 'parallel' or 'auto')")
 
 
 def from_dict(data: dict[str, Any], source: str = "config") -> Config:

@@ -67,6 +67,7 @@ from taichi_dem.geometry import minimum_image, unit_tangent
 from taichi_dem.state import Contacts, State
 
 LANES = 8  # pairs per SIMD block in the pair loop (8: 192 us, 4: 217 us, 1: 366 us here)
+SUM_BLOCKS = 1024  # slices of the pairs and of the discs in the block sums (backend.sums)
 
 STOP_REBUILD = 1
 STOP_ERROR = 2
@@ -75,11 +76,21 @@ STOP_CALM = 4
 ERR_NAN = 1
 ERR_OVERLAP = 2
 ERR_SPEED = 3
+ERR_SUMS = 4
 _ERR_TEXT = {
     ERR_NAN: "a position or velocity became NaN",
     ERR_OVERLAP: "an overlap exceeded numerics.max_overlap",
     ERR_SPEED: "a disc moved more than 0.05 R in one step (the integration is unstable)",
+    ERR_SUMS: "internal error: a measuring step without its block sums (backend.sums = 'blocks'; "
+              "the value is the step they were summed for)",
 }
+
+
+@ti.func
+def _slice(b, count):
+    """Start of slice b of ``count`` items in SUM_BLOCKS slices (b = SUM_BLOCKS: the end);
+    in 64 bits (b * count overflows 32 from ~2 million items)."""
+    return ti.cast(ti.cast(b, ti.i64) * count // SUM_BLOCKS, ti.i32)
 
 
 class SimulationError(RuntimeError):
@@ -141,6 +152,15 @@ class Simulation:
         self.serial = self.kernel != "parallel"  # compile time: the other loops run serially
         self.fp = ti.f64 if cfg.numerics.precision == "f64" else ti.f32
         fp = self.fp
+        # backend.sums: the parallel kernel's measurement in block sums (compile time)
+        sums = cfg.backend.sums
+        if sums == "auto":
+            sums = "serial" if backend.current()[0] == "cpu" else "blocks"
+        if sums == "blocks" and self.kernel != "parallel":
+            warn(f"warning: backend.sums = 'blocks' is for the parallel kernel; the {self.kernel} "
+                 "kernel sums in one loop")
+            sums = "serial"
+        self.sums = sums
         self.dt = md.dt
         self.interval = cfg.controller.interval  # steps between stress measurements
         self.gain = cfg.controller.gain  # servo gain, in units of the rate cap per relative error
@@ -199,6 +219,12 @@ class Simulation:
         self._err = ti.field(ti.i32, ())
         self._err_value = ti.field(ti.f64, ())
         self._err_index = ti.field(ti.i32, ())
+        if self.sums == "blocks":  # per slice: 3 stress sums of its pairs; 3 + 2 energies of
+            self._part_pairs = ti.Vector.field(3, fp, SUM_BLOCKS)  # its discs; its last pair
+            self._part_discs = ti.Vector.field(5, fp, SUM_BLOCKS)  # over the overlap guard
+            self._part_over = ti.field(ti.i32, SUM_BLOCKS)  # (-1: none) and that overlap / R
+            self._part_over_value = ti.field(ti.f64, SUM_BLOCKS)
+            self._part_step = ti.field(ti.i64, ())  # the step the slices were summed for
         ntab = max(md.dlvo_table, 1)
         self.dlvo_table = ti.field(fp, ntab + 1)  # N, DLVO force at h = h_0 + k (h_cut - h_0) / n
         span = md.h_cut - md.dlvo_table_start
@@ -502,8 +528,12 @@ class Simulation:
             else:
                 got = (0, 0, REBUILT)
                 k = 0
+                step0 = self.step
                 while k < want:
-                    code = self._step_parallel(self.nl.pb, int(stop_when_calm))
+                    if self.sums == "blocks" and (step0 + k + 1) % self.interval == 0:
+                        code = self._step_parallel_summed(self.nl.pb, int(stop_when_calm))
+                    else:
+                        code = self._step_parallel(self.nl.pb, int(stop_when_calm))
                     k += 1
                     if code != 0:
                         break
@@ -844,6 +874,97 @@ class Simulation:
         self._kinetic_test[None] = ke
         self._kinetic[None] = ke + ke_free
 
+    @ti.func
+    def _sum_slices(self, pb: ti.template()):
+        """``_measure_now``'s sums over SUM_BLOCKS fixed slices of the pairs and of the discs,
+        each slice in one task in index order (top-level loops: parallel; a GPU runs each slice
+        on a thread of its own where the serial sums run on one thread for all). Free spinners:
+        the bearing flags are cleared, set by the touching pairs (each writes 1: the order does
+        not matter), then read by the discs, in three loops."""
+        L = self.box[None]
+        npairs = self.nl.npairs[None]
+        r_min = 2.0 * self.model.radius - self.model.max_overlap
+        r_min2 = r_min * r_min if r_min > 0 else -1.0
+        self._part_step[None] = self._step[None] + 1
+        if ti.static(self.model.free_spin):
+            for i in range(self.n):
+                self._bearing[i] = 0
+        for b in range(SUM_BLOCKS):
+            sxx = 0.0
+            syy = 0.0
+            sxy = 0.0
+            over = -1
+            over_value = 0.0
+            for k in range(_slice(b, npairs), _slice(b + 1, npairs)):
+                d = min_image_inside(self.position[pb.pair_j[k]] - self.position[pb.pair_i[k]], L)
+                if d.dot(d) < r_min2:
+                    over = k
+                    over_value = (2.0 * self.model.radius - d.norm()) / self.model.radius
+                f = pb.force[k]
+                if ti.static(self.model.free_spin):
+                    if d.dot(d) < 4.0 * self.model.radius ** 2 and f.dot(d) < 0.0:
+                        self._bearing[pb.pair_i[k]] = 1
+                        self._bearing[pb.pair_j[k]] = 1
+                sxx -= f[0] * d[0]
+                syy -= f[1] * d[1]
+                sxy -= 0.5 * (f[0] * d[1] + f[1] * d[0])
+            self._part_pairs[b] = ti.Vector([sxx, syy, sxy])
+            self._part_over[b] = over
+            self._part_over_value[b] = over_value
+        for b in range(SUM_BLOCKS):
+            sxx = 0.0
+            syy = 0.0
+            sxy = 0.0
+            ke = 0.0
+            ke_free = 0.0
+            for i in range(_slice(b, self.n), _slice(b + 1, self.n)):
+                v = self.velocity[i]
+                sxx += self.model.mass * v[0] * v[0]
+                syy += self.model.mass * v[1] * v[1]
+                sxy += self.model.mass * v[0] * v[1]
+                ke += 0.5 * self.model.mass * v.dot(v)
+                if ti.static(self.model.rotation):
+                    spin = 0.5 * self.model.inertia * self.omega[i] ** 2
+                    if ti.static(self.model.free_spin):
+                        if self._bearing[i] == 0:
+                            ke_free += spin
+                            spin = 0.0
+                    ke += spin
+            self._part_discs[b] = ti.Vector([sxx, syy, sxy, ke, ke_free])
+
+    @ti.func
+    def _add_slices(self):
+        """The slices' sums of ``_sum_slices`` added in slice order (pairs, then discs) into the
+        stress and energies ``_measure_now`` sets; the overlap guard reports the last pair over
+        it, as ``_measure_now`` does. A step without its slices summed is an internal error."""
+        if self._part_step[None] != self._step[None]:
+            self._err[None] = ERR_SUMS
+            self._err_value[None] = ti.cast(self._part_step[None], ti.f64)
+            self._err_index[None] = -1
+            self._stop[None] |= STOP_ERROR
+        L = self.box[None]
+        s = ti.Vector([0.0, 0.0, 0.0])
+        ke = 0.0
+        ke_free = 0.0
+        ti.loop_config(serialize=True)
+        for b in range(SUM_BLOCKS):
+            s += self._part_pairs[b]
+            if self._part_over[b] >= 0:
+                self._err[None] = ERR_OVERLAP
+                self._err_value[None] = self._part_over_value[b]
+                self._err_index[None] = self._part_over[b]
+                self._stop[None] |= STOP_ERROR
+        ti.loop_config(serialize=True)
+        for b in range(SUM_BLOCKS):
+            p = self._part_discs[b]
+            s += ti.Vector([p[0], p[1], p[2]])
+            ke += p[3]
+            ke_free += p[4]
+        area = L[0] * L[1]
+        self._stress[None] = ti.Vector([s[0] / area, s[1] / area, s[2] / area])
+        self._kinetic_test[None] = ke
+        self._kinetic[None] = ke + ke_free
+
     @ti.kernel
     def _measure_kernel(self, pb: ti.template()):
         self._measure_now(pb, False)
@@ -852,12 +973,16 @@ class Simulation:
         self._measure_kernel(self.nl.pb)
 
     @ti.func
-    def _end_of_step(self, pb: ti.template(), stop_calm):
+    def _end_of_step(self, pb: ti.template(), stop_calm, summed: ti.template()):
+        """``summed``: the slices of this step were summed (``_sum_slices``), add them up."""
         dt = self.dt
         self._step[None] += 1
         self._time[None] += dt
         if self._step[None] % self.interval == 0:
-            self._measure_now(pb, True)
+            if ti.static(summed):
+                self._add_slices()
+            else:
+                self._measure_now(pb, True)
             s = self._stress[None]
             if self._servo_on[None] == 1:
                 pe = self._p_ext[None]
@@ -897,7 +1022,7 @@ class Simulation:
             self._kick_drift_all()
             self._pair_forces_all(pb, self.dt)
             self._kick_check(pb, 0, self.n)
-            self._end_of_step(pb, stop_calm)
+            self._end_of_step(pb, stop_calm, False)
             done += 1
             if self._stop[None] == STOP_REBUILD and inline < free and done < max_steps:
                 last = self.nl.rebuild_fused(self.position, self.box, self.rate, slot_j, slots,
@@ -965,7 +1090,7 @@ class Simulation:
                         break
                     self._stamp(clock, t, done, 6)
                     if t == 0:  # alone: the others wait at the next barrier
-                        self._end_of_step(pb, stop_calm)
+                        self._end_of_step(pb, stop_calm, False)
                         if ti.static(team.balance):
                             if self._step[None] % persistent.BALANCE_EVERY == 0:
                                 team.rebalance()
@@ -1021,7 +1146,18 @@ class Simulation:
         self._kick_drift_all()
         self._pair_forces_all(pb, self.dt)
         self._kick_check(pb, 0, self.n)
-        self._end_of_step(pb, stop_calm)
+        self._end_of_step(pb, stop_calm, False)
+        return self._stop[None]
+
+    @ti.kernel
+    def _step_parallel_summed(self, pb: ti.template(), stop_calm: ti.i32) -> ti.i32:
+        """The parallel kernel's step that measures, under ``backend.sums = "blocks"`` (the run
+        loop calls it for the steps that end on a multiple of controller.interval)."""
+        self._kick_drift_all()
+        self._pair_forces_all(pb, self.dt)
+        self._kick_check(pb, 0, self.n)
+        self._sum_slices(pb)
+        self._end_of_step(pb, stop_calm, True)
         return self._stop[None]
 
     @ti.kernel
