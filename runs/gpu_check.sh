@@ -6,7 +6,9 @@
 #          tests/test_gpu.py; tests/conftest.py)                               -> OUT/tests.txt
 # quick    the Quick start's run (runs/quick.toml, N = 900) end to end on CUDA, no frames
 #          (its log, then a row per load step)                     -> OUT/quick.txt, quick.jsonl
-# bench    particle-steps/s at N = 9000, 90,000 and 1,000,000, f64 and f32 -> OUT/bench.jsonl
+# bench    particle-steps/s at N = 9000, 90,000 and 1,000,000, f64 and f32, and f64 with the
+#          parallel kernel's measurement in one loop (--sums serial; the GPU's default is
+#          blocks) at the smallest and largest N, the A/B of backend.sums  -> OUT/bench.jsonl
 # profile  where the step goes on the GPU, task by task, at 9000 and 1,000,000 -> profile.jsonl
 # baseline the same bench at N = 9000 on this machine's CPU (serial kernel, one thread, and
 #          the persistent kernel on all its cores), for the same-machine comparison
@@ -29,12 +31,12 @@ done
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1 MPLBACKEND=Agg
 py=${PYTHON:-python3}
-site=/tmp/taichi-dem-site
+site=/tmp/taichi-dem-site-$($py -c 'import sys; print("%d%d" % sys.version_info[:2])')
 if compgen -G ".whl/*.whl" > /dev/null && [ ! -d "$site/taichi" ]; then
     $py -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
         --target "$site" .whl/*.whl || exit 3
 fi
-[ -d "$site" ] && export PYTHONPATH="$site:$PWD" || export PYTHONPATH="$PWD"
+[ -d "$site/taichi" ] && export PYTHONPATH="$site:$PWD" || export PYTHONPATH="$PWD"
 arch=${GPU_CHECK_ARCH:-cuda}
 bench_specs=${GPU_CHECK_BENCH:-"9000:2000:20000 90000:1000:5000 1000000:300:3000"}
 profile_specs=${GPU_CHECK_PROFILE:-"9000:1000:20000 1000000:100:3000"}
@@ -62,6 +64,11 @@ for part in $parts; do
             IFS=: read -r n steps relax <<< "$spec"
             timeout 150 $py -m taichi_dem.cli bench --arch "$arch" --n "$n" --threads 1 \
                 --steps "$steps" --relax "$relax" --precision f64 f32 --json >> "$out/bench.jsonl" 2>> "$out/stderr.txt"
+        done
+        for spec in ${bench_specs%% *} ${bench_specs##* }; do
+            IFS=: read -r n steps relax <<< "$spec"
+            timeout 150 $py -m taichi_dem.cli bench --arch "$arch" --n "$n" --threads 1 \
+                --steps "$steps" --relax "$relax" --sums serial --json >> "$out/bench.jsonl" 2>> "$out/stderr.txt"
         done
         cut -c1-220 "$out/bench.jsonl" ;;
     profile)

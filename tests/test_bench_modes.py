@@ -56,19 +56,24 @@ def test_engine_rows_of_the_loose_scene_and_where_it_is_refused(capsys):
 
 
 def test_profile_rows_per_task_and_precision(capsys):
-    """--what profile: Taichi's kernel profiler on the parallel kernel, f64 and f32 from the
-    same relaxed state; the per-step tasks of the parallel kernel launch once a step, the
+    """--what profile: Taichi's kernel profiler on the parallel kernel with its block sums
+    (--sums blocks), f64 and f32 from the same relaxed state; the step without a measurement
+    launches on 9 steps of 10 (controller.interval), the measuring one on the tenth, the
     shares add to one, and the tasks' time fits inside the wall time."""
     rows = _rows(["--what", "profile", "--n", "150", "--steps", "30", "--relax", "100",
-                  "--threads", "1", "--kernel", "parallel", "--precision", "f64", "f32"])
+                  "--threads", "1", "--kernel", "parallel", "--precision", "f64", "f32",
+                  "--sums", "blocks"])
     for precision in ("f64", "f32"):
         mine = [r for r in rows if r["precision"] == precision]
         tasks = [r for r in mine if r["task"] != "(wall)"]
         (wall,) = [r for r in mine if r["task"] == "(wall)"]
         assert all(r["what"] == "profile" and r["kernel"] == "parallel" and r["n"] == 150
                    and r["steps"] == 30 and r["arch"] == "cpu" for r in mine)
-        step_tasks = [r for r in tasks if r["task"].startswith("_step_parallel")]
-        assert len(step_tasks) >= 3 and all(r["launches_per_step"] == 1 for r in step_tasks)
+        assert all(r["sums"] == "blocks" for r in mine)
+        plain = [r for r in tasks if r["task"].startswith("_step_parallel_c")]
+        summed = [r for r in tasks if r["task"].startswith("_step_parallel_summed_c")]
+        assert len(plain) >= 3 and all(r["launches_per_step"] == pytest.approx(0.9) for r in plain)
+        assert len(summed) >= 6 and all(r["launches_per_step"] == pytest.approx(0.1) for r in summed)
         assert sum(r["share"] for r in tasks) == pytest.approx(1.0, rel=1e-9)
         assert all(r["us_per_step"] >= 0 for r in tasks)
         assert sum(r["us_per_step"] for r in tasks) == pytest.approx(wall["tasks_us_per_step"])

@@ -42,15 +42,19 @@ def test_engine_tables_per_arch_and_precision(tmp_path):
     their own table: none overwrites another."""
     rows = [_engine(9000, 1, "serial", 24e6), {**_engine(9000, 1, "serial", 27e6), "precision": "f32"},
             {**_engine(9000, 1, "parallel", 300e6), "arch": "cuda", "precision": "f64"},
-            {**_engine(9000, 1, "parallel", 500e6), "arch": "cuda", "precision": "f32"}]
+            {**_engine(9000, 1, "parallel", 500e6), "arch": "cuda", "precision": "f32"},
+            {**_engine(9000, 1, "parallel", 200e6), "arch": "cuda", "precision": "f64",
+             "sums": "serial"}]  # bench --sums serial: not the GPU's default
     text = bench_table.tables(bench_table.read_rows([_write(tmp_path / "r.jsonl", rows)]), "engine")
     blocks = text.split("engine, ")[1:]
     assert [b.splitlines()[0].split(" (")[0] for b in blocks] == [
-        "dense scene", "dense scene, cpu, f32", "dense scene, cuda, f64", "dense scene, cuda, f32"]
+        "dense scene", "dense scene, cpu, f32", "dense scene, cuda, f64",
+        "dense scene, cuda, f64, parallel kernel's sums serial", "dense scene, cuda, f32"]
     assert "| 9,000 | 2.50 | 24.00 M | serial (1.00) |" in blocks[0]
     assert "| 9,000 | 2.50 | 27.00 M | serial (1.00) |" in blocks[1]
     assert "| 9,000 | 2.50 | 300.00 M | parallel |" in blocks[2]  # no serial kernel to compare
-    assert "| 9,000 | 2.50 | 500.00 M | parallel |" in blocks[3]
+    assert "| 9,000 | 2.50 | 200.00 M | parallel |" in blocks[3]
+    assert "| 9,000 | 2.50 | 500.00 M | parallel |" in blocks[4]
 
 
 def test_estimate_table_and_errors(tmp_path):

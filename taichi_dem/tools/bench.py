@@ -25,6 +25,8 @@ the code measured: :func:`source_version`).
   kernel profiler (:func:`bench_profile`; the GPU's counterpart of ``phases``).
 * ``--scene loose`` (engine, phases and profile): the loose start of an oedometer run instead
   of the dense packing (:mod:`taichi_dem.tools.scenes`).
+* ``--sums serial|blocks`` (engine and profile): the parallel kernel's measurement sums
+  (``backend.sums``; the default ``auto``: blocks on a GPU, serial on the CPU).
 * ``--precision f64 f32`` (engine and profile): a row per precision from the same relaxed
   state; ``--arch cuda`` (or another GPU arch) times the GPU (rows name it: :func:`machine`).
 """
@@ -106,7 +108,7 @@ def scaled_steps(n: int, steps: int, relax: int) -> tuple[int, int]:
 
 def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch: str = "cpu",
                  kernels=("auto",), scene: str = "dense", reuse=None,
-                 precision: str = "f64") -> list[dict]:
+                 precision: str = "f64", sums: str = "auto") -> list[dict]:
     """One measurement dict per (thread count, kernel) on ``state`` (see module docstring), in
     ``precision``. ``reuse``: (Simulation, thread count) of one built for this N on the current
     backend (the relaxed scene's): the first row it fits (same threads, precision and serial
@@ -122,14 +124,15 @@ def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch
     results = []
     for th in threads:
         for kernel in kernels:
-            cfg = bench_config(n, arch, th, kernel, precision=precision)
+            cfg = _with_sums(bench_config(n, arch, th, kernel, precision=precision), sums)
             live = backend.current()
             backend.init(arch, th, precision)
             reuse = reuse if live == backend.current() else None  # a new runtime: not valid
             load0 = os.getloadavg()[0]
             t0 = time.perf_counter()
             if reuse is not None and reuse[1] == th and reuse[0].kernel != "persistent" and \
-                    reuse[0].kernel == cost.step_kernel(cfg.backend, n):
+                    reuse[0].kernel == cost.step_kernel(cfg.backend, n) and \
+                    cfg.backend.sums == "auto":
                 sim, reuse = reuse[0], None
             else:
                 sim = Simulation(cfg, state.position, state.box, warn=lambda *a: None)
@@ -151,7 +154,7 @@ def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch
             results.append({
                 "what": "engine", "scene": scene, "n": n, "threads": th, "arch": arch,
                 "precision": precision, "kernel_asked": kernel, "kernel": sim.kernel,
-                "steps": steps,
+                "sums": sim.sums, "steps": steps,
                 "steps_per_s": steps / best, "particle_steps_per_s": n * steps / best,
                 "us_per_step": best / steps * 1e6, "compile_s": compile_s,
                 "mean_contacts": 2 * len(c.pairs) / n, "pairs_listed": int(sim.nl.npairs[None]),
@@ -162,6 +165,12 @@ def bench_engine(state, threads=(1, 2), steps: int = 2000, repeat: int = 3, arch
                 "load_after": os.getloadavg()[0],
             })
     return results
+
+
+def _with_sums(cfg, sums: str):
+    """``cfg`` with backend.sums = ``sums`` where its kernel may take them (parallel or auto;
+    the serial and persistent kernels always sum in one loop)."""
+    return cfg if cfg.backend.kernel in ("serial", "persistent") else cfg.replace(backend={"sums": sums})
 
 
 def bench_phases(state, threads=(1, 2), steps: int = 2000, repeat: int = 3,
@@ -225,7 +234,8 @@ def bench_phases(state, threads=(1, 2), steps: int = 2000, repeat: int = 3,
 
 
 def bench_profile(state, threads=(1,), steps: int = 2000, arch: str = "cpu", kernels=("auto",),
-                  scene: str = "dense", precision: str = "f64", repeat: int = 3) -> list[dict]:
+                  scene: str = "dense", precision: str = "f64", repeat: int = 3,
+                  sums: str = "auto") -> list[dict]:
     """Where a step kernel's time goes, by Taichi's kernel profiler (any arch; on the CPU the
     persistent kernel's phases are ``bench_phases``'s): for each (thread count, kernel) a fresh
     runtime with the profiler on, a Simulation loaded with ``state``, ``steps`` steps of warm-up,
@@ -246,7 +256,7 @@ def bench_profile(state, threads=(1,), steps: int = 2000, arch: str = "cpu", ker
     rows = []
     for th in threads:
         for kernel in kernels:
-            cfg = bench_config(n, arch, th, kernel, precision=precision)
+            cfg = _with_sums(bench_config(n, arch, th, kernel, precision=precision), sums)
             backend.init(arch, th, precision, kernel_profiler=True)
             sim = Simulation(cfg, state.position, state.box, warn=lambda *a: None)
             sim.set_state(state)
@@ -270,7 +280,7 @@ def bench_profile(state, threads=(1,), steps: int = 2000, arch: str = "cpu", ker
             total = sum(sum(v) for v in tasks.values())
             base = {"what": "profile", "scene": scene, "n": n, "threads": th, "arch": arch,
                     "precision": precision, "kernel_asked": kernel, "kernel": sim.kernel,
-                    "steps": steps, "repeat": repeat, "machine": machine(arch)}
+                    "sums": sim.sums, "steps": steps, "repeat": repeat, "machine": machine(arch)}
             for name, ms in sorted(tasks.items(), key=lambda kv: -sum(kv[1])):
                 rows.append({**base, "task": name, "launches_per_step": len(ms) / steps,
                              "us_per_step": sum(ms) * 1e3 / steps,
@@ -412,6 +422,9 @@ def bench_command(args) -> int:
     if what == "phases" and (args.arch != "cpu" or args.kernel not in ("auto", "persistent")):
         raise ValueError(f"--what phases times the persistent kernel on the CPU (--arch "
                          f"{args.arch}, --kernel {args.kernel}: leave both out)")
+    sums = getattr(args, "sums", None) or "auto"
+    if sums != "auto" and (what not in ("engine", "profile") or args.calibrate is not None):
+        raise ValueError(f"--sums {sums} is for --what engine or profile")
     precisions = tuple(dict.fromkeys(getattr(args, "precision", None) or ("f64",)))
     if precisions != ("f64",) and (what not in ("engine", "profile") or args.calibrate is not None):
         raise ValueError(f"--precision {' '.join(precisions)} is for --what engine or profile "
@@ -442,11 +455,11 @@ def bench_command(args) -> int:
             for precision in precisions:
                 if what == "profile":
                     emit(bench_profile(state, threads, steps, arch=args.arch, kernels=kernels,
-                                       scene=args.scene, precision=precision))
+                                       scene=args.scene, precision=precision, sums=sums))
                     continue
                 emit(bench_engine(state, threads, steps, arch=args.arch, kernels=kernels,
                                   scene=args.scene, reuse=(relaxed, threads[0]),
-                                  precision=precision))
+                                  precision=precision, sums=sums))
             if what == "lammps":
                 emit(bench_lammps(state, ranks=threads, steps=steps))
     if what == "phases":

@@ -49,16 +49,22 @@ def read_rows(paths) -> list[dict]:
     return rows
 
 
-def _setting(row: dict) -> tuple[str, str, str]:
-    """(scene, arch, precision) of an engine row (rows from before the arch and precision
-    keys: the CPU in f64)."""
-    return row["scene"], row.get("arch", "cpu"), row.get("precision", "f64")
+def _setting(row: dict) -> tuple[str, str, str, str]:
+    """(scene, arch, precision, sums) of an engine row: rows from before the arch and precision
+    keys ran on the CPU in f64; sums is "" but for a parallel-kernel row whose backend.sums is
+    not the arch's default (blocks on a GPU, serial on the CPU)."""
+    arch = row.get("arch", "cpu")
+    default = "serial" if arch == "cpu" else "blocks"
+    sums = row.get("sums", default) if row.get("kernel") == "parallel" else default
+    return (row["scene"], arch, row.get("precision", "f64"), "" if sums == default else sums)
 
 
-def engine_table(rows: list[dict], scene: str, arch: str = "cpu", precision: str = "f64") -> str:
+def engine_table(rows: list[dict], scene: str, arch: str = "cpu", precision: str = "f64",
+                 sums: str = "") -> str:
     """Markdown: N x (threads, kernel) particle-steps/s of the engine rows of ``scene`` on
-    ``arch`` in ``precision``."""
-    rows = [r for r in rows if r.get("what") == "engine" and _setting(r) == (scene, arch, precision)]
+    ``arch`` in ``precision`` (with the parallel kernel's ``sums`` where not the default)."""
+    rows = [r for r in rows if r.get("what") == "engine"
+            and _setting(r) == (scene, arch, precision, sums)]
     cols = sorted({(r["threads"], r["kernel"]) for r in rows}, key=lambda c: (c[0], ORDER.index(c[1])))
     threads = sorted({t for t, _ in cols})
     cell = {(r["n"], r["threads"], r["kernel"]): r["particle_steps_per_s"] for r in rows}
@@ -239,11 +245,12 @@ def tables(rows: list[dict], kind: str | None = None) -> str:
     out = []
     if kind in (None, "engine"):
         settings = {_setting(r) for r in rows if r.get("what") == "engine"}
-        for scene, arch, precision in sorted(settings, key=lambda s: (s[0], s[1] != "cpu", s[1],
-                                                                       s[2] != "f64")):
+        for scene, arch, precision, sums in sorted(
+                settings, key=lambda s: (s[0], s[1] != "cpu", s[1], s[2] != "f64", s[3])):
             where = "" if (arch, precision) == ("cpu", "f64") else f", {arch}, {precision}"
+            where += f", parallel kernel's sums {sums}" if sums else ""
             out.append(f"engine, {scene} scene{where} (particle-steps/s; columns: kernel, "
-                       "threads)\n\n" + engine_table(rows, scene, arch, precision))
+                       "threads)\n\n" + engine_table(rows, scene, arch, precision, sums))
     if kind in (None, "estimate") and any(r.get("what") == "estimate" for r in rows):
         out.append("estimate against the start of real runs\n\n" + estimate_table(rows))
     if kind in (None, "lammps") and any(r.get("what") == "lammps" for r in rows):
