@@ -823,28 +823,22 @@ class Simulation:
                 self._stop[None] |= STOP_REBUILD
 
     @ti.func
-    def _measure_now(self, pb: ti.template(), guard: ti.template()):
-        """Stress (N/m, compressive positive) and kinetic energy (J); serial sums, fixed order.
-        With ``guard`` (in the run) an overlap beyond numerics.max_overlap stops the run."""
-        L = self.box[None]
+    def _pair_sums(self, pb: ti.template(), L, lo, hi, r_min2):
+        """The stress sums (3,) N m (-sum of f d over the listed pairs lo .. hi - 1, in index
+        order: compressive positive), the last of those pairs closer than sqrt(r_min2) (or -1)
+        and its overlap / R; under the net friction bound, the bearing flags of the discs of
+        their touching pairs in net compression (each writes 1)."""
         sxx = 0.0
         syy = 0.0
         sxy = 0.0
-        r_min = 2.0 * self.model.radius - self.model.max_overlap
-        r_min2 = r_min * r_min if r_min > 0 else -1.0
-        if ti.static(self.model.free_spin):
-            ti.loop_config(serialize=True)
-            for i in range(self.n):
-                self._bearing[i] = 0
+        over = -1
+        over_value = 0.0
         ti.loop_config(serialize=True)
-        for k in range(self.nl.npairs[None]):
+        for k in range(lo, hi):
             d = min_image_inside(self.position[pb.pair_j[k]] - self.position[pb.pair_i[k]], L)
-            if ti.static(guard):
-                if d.dot(d) < r_min2:
-                    self._err[None] = ERR_OVERLAP
-                    self._err_value[None] = (2.0 * self.model.radius - d.norm()) / self.model.radius
-                    self._err_index[None] = k
-                    self._stop[None] |= STOP_ERROR
+            if d.dot(d) < r_min2:
+                over = k
+                over_value = (2.0 * self.model.radius - d.norm()) / self.model.radius
             f = pb.force[k]
             if ti.static(self.model.free_spin):  # touching, net normal force -f.n > 0
                 if d.dot(d) < 4.0 * self.model.radius ** 2 and f.dot(d) < 0.0:
@@ -853,10 +847,20 @@ class Simulation:
             sxx -= f[0] * d[0]
             syy -= f[1] * d[1]
             sxy -= 0.5 * (f[0] * d[1] + f[1] * d[0])
+        return ti.Vector([sxx, syy, sxy]), over, over_value
+
+    @ti.func
+    def _disc_sums(self, lo, hi, s0):
+        """``s0`` (3,) N m plus the kinetic part of the stress of discs lo .. hi - 1 in index
+        order, their kinetic energy (J) without the spin of free spinners (engine/controller.py)
+        and that spin (J)."""
+        sxx = s0[0]
+        syy = s0[1]
+        sxy = s0[2]
         ke = 0.0
-        ke_free = 0.0  # spin energy of free spinners (engine/controller.py)
+        ke_free = 0.0
         ti.loop_config(serialize=True)
-        for i in range(self.n):
+        for i in range(lo, hi):
             v = self.velocity[i]
             sxx += self.model.mass * v[0] * v[0]
             syy += self.model.mass * v[1] * v[1]
@@ -869,8 +873,40 @@ class Simulation:
                         ke_free += spin
                         spin = 0.0
                 ke += spin
+        return ti.Vector([sxx, syy, sxy]), ke, ke_free
+
+    @ti.func
+    def _overlap_radius2(self):
+        """The squared centre distance (m^2) below which the overlap guard stops a run (-1:
+        never, numerics.max_overlap >= 2R)."""
+        r_min = 2.0 * self.model.radius - self.model.max_overlap
+        return r_min * r_min if r_min > 0 else -1.0
+
+    @ti.func
+    def _overlap_stop(self, over, over_value):
+        """The overlap guard's stop for pair ``over`` (-1: none) at ``over_value`` = overlap / R."""
+        if over >= 0:
+            self._err[None] = ERR_OVERLAP
+            self._err_value[None] = over_value
+            self._err_index[None] = over
+            self._stop[None] |= STOP_ERROR
+
+    @ti.func
+    def _measure_now(self, pb: ti.template(), guard: ti.template()):
+        """Stress (N/m, compressive positive) and kinetic energy (J); serial sums, fixed order.
+        With ``guard`` (in the run) an overlap beyond numerics.max_overlap stops the run."""
+        L = self.box[None]
+        if ti.static(self.model.free_spin):
+            ti.loop_config(serialize=True)
+            for i in range(self.n):
+                self._bearing[i] = 0
+        s, over, over_value = self._pair_sums(pb, L, 0, self.nl.npairs[None],
+                                              self._overlap_radius2())
+        if ti.static(guard):
+            self._overlap_stop(over, over_value)
+        s, ke, ke_free = self._disc_sums(0, self.n, s)
         area = L[0] * L[1]
-        self._stress[None] = ti.Vector([sxx / area, syy / area, sxy / area])
+        self._stress[None] = ti.Vector([s[0] / area, s[1] / area, s[2] / area])
         self._kinetic_test[None] = ke
         self._kinetic[None] = ke + ke_free
 
@@ -879,58 +915,24 @@ class Simulation:
         """``_measure_now``'s sums over SUM_BLOCKS fixed slices of the pairs and of the discs,
         each slice in one task in index order (top-level loops: parallel; a GPU runs each slice
         on a thread of its own where the serial sums run on one thread for all). Free spinners:
-        the bearing flags are cleared, set by the touching pairs (each writes 1: the order does
-        not matter), then read by the discs, in three loops."""
+        the bearing flags are cleared, set by the touching pairs, then read by the discs, in
+        three loops."""
         L = self.box[None]
         npairs = self.nl.npairs[None]
-        r_min = 2.0 * self.model.radius - self.model.max_overlap
-        r_min2 = r_min * r_min if r_min > 0 else -1.0
         self._part_step[None] = self._step[None] + 1
         if ti.static(self.model.free_spin):
             for i in range(self.n):
                 self._bearing[i] = 0
         for b in range(SUM_BLOCKS):
-            sxx = 0.0
-            syy = 0.0
-            sxy = 0.0
-            over = -1
-            over_value = 0.0
-            for k in range(_slice(b, npairs), _slice(b + 1, npairs)):
-                d = min_image_inside(self.position[pb.pair_j[k]] - self.position[pb.pair_i[k]], L)
-                if d.dot(d) < r_min2:
-                    over = k
-                    over_value = (2.0 * self.model.radius - d.norm()) / self.model.radius
-                f = pb.force[k]
-                if ti.static(self.model.free_spin):
-                    if d.dot(d) < 4.0 * self.model.radius ** 2 and f.dot(d) < 0.0:
-                        self._bearing[pb.pair_i[k]] = 1
-                        self._bearing[pb.pair_j[k]] = 1
-                sxx -= f[0] * d[0]
-                syy -= f[1] * d[1]
-                sxy -= 0.5 * (f[0] * d[1] + f[1] * d[0])
-            self._part_pairs[b] = ti.Vector([sxx, syy, sxy])
+            s, over, over_value = self._pair_sums(pb, L, _slice(b, npairs),
+                                                  _slice(b + 1, npairs), self._overlap_radius2())
+            self._part_pairs[b] = s
             self._part_over[b] = over
             self._part_over_value[b] = over_value
         for b in range(SUM_BLOCKS):
-            sxx = 0.0
-            syy = 0.0
-            sxy = 0.0
-            ke = 0.0
-            ke_free = 0.0
-            for i in range(_slice(b, self.n), _slice(b + 1, self.n)):
-                v = self.velocity[i]
-                sxx += self.model.mass * v[0] * v[0]
-                syy += self.model.mass * v[1] * v[1]
-                sxy += self.model.mass * v[0] * v[1]
-                ke += 0.5 * self.model.mass * v.dot(v)
-                if ti.static(self.model.rotation):
-                    spin = 0.5 * self.model.inertia * self.omega[i] ** 2
-                    if ti.static(self.model.free_spin):
-                        if self._bearing[i] == 0:
-                            ke_free += spin
-                            spin = 0.0
-                    ke += spin
-            self._part_discs[b] = ti.Vector([sxx, syy, sxy, ke, ke_free])
+            s, ke, ke_free = self._disc_sums(_slice(b, self.n), _slice(b + 1, self.n),
+                                             ti.Vector([0.0, 0.0, 0.0]))
+            self._part_discs[b] = ti.Vector([s[0], s[1], s[2], ke, ke_free])
 
     @ti.func
     def _add_slices(self):
@@ -949,11 +951,7 @@ class Simulation:
         ti.loop_config(serialize=True)
         for b in range(SUM_BLOCKS):
             s += self._part_pairs[b]
-            if self._part_over[b] >= 0:
-                self._err[None] = ERR_OVERLAP
-                self._err_value[None] = self._part_over_value[b]
-                self._err_index[None] = self._part_over[b]
-                self._stop[None] |= STOP_ERROR
+            self._overlap_stop(self._part_over[b], self._part_over_value[b])
         ti.loop_config(serialize=True)
         for b in range(SUM_BLOCKS):
             p = self._part_discs[b]
