@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from taichi_dem.storage.reader import RunReader
+from _small_run import SMALL  # tests/_small_run.py
 
 _PROBE = """
 from taichi_dem.engine import backend
@@ -110,28 +111,9 @@ def test_gpu_f32_follows_the_cpu_f32(tmp_path):
     assert np.max(np.abs(dx)) < 1e-3 * R
 
 
-_RUN = """
-[system]
-n = 40
-packing_fraction = 0.45
-seed = 3
-[controller]
-max_inertial_number = 1e-2
-[loading]
-P_star = [0.5]
-window = 300
-max_steps = 100000
-[output]
-snapshot_every = 1000
-frame_every = 1000
-frame_size = 64
-render = false
-"""
-
-
 def test_oedometer_run_on_the_gpu(tmp_path):
     cfg = tmp_path / "small.toml"
-    cfg.write_text(_RUN)
+    cfg.write_text(SMALL.replace("P_star = [0.5, 1.0]", "P_star = [0.5]"))
     out = tmp_path / "out"
     res = subprocess.run([sys.executable, "-m", "taichi_dem.cli", "run", str(cfg), "--out",
                           str(out), "--arch", "cuda", "--quiet", "--no-render"],

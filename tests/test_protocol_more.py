@@ -34,31 +34,13 @@ from taichi_dem.protocol.initial import random_loose, thermal_velocities
 from taichi_dem.protocol.oedometer import Oedometer
 from taichi_dem.tools.sweep import load_sweep
 from taichi_dem.storage.reader import RunReader
+from _small_run import SMALL  # two load steps of a small cohesive sample (tests/_small_run.py)
 
 HERE = Path(__file__).parent
 ROOT = HERE.parent
 WORKER = HERE / "_protocol_worker.py"
 CLI = [sys.executable, "-m", "taichi_dem.cli"]
 
-# two load steps of a small cohesive sample loaded 10x faster than the default (8,180 and
-# 3,780 steps); snapshots (and, where rendered, frames) every 1000 steps
-SMALL = """
-[system]
-n = 40
-packing_fraction = 0.45
-seed = 3
-[controller]
-max_inertial_number = 1e-2
-[loading]
-P_star = [0.5, 1.0]
-window = 300
-max_steps = 100000
-[output]
-snapshot_every = 1000
-frame_every = 1000
-frame_size = 64
-render = false
-"""
 # rms initial speed 6e-3 m/s = 0.1 R/dt: most discs move more than the 0.05 R per step guard
 BLOW_UP = """
 [system]
