@@ -68,6 +68,7 @@ from taichi_dem.state import Contacts, State
 
 LANES = 8  # pairs per SIMD block in the pair loop (8: 192 us, 4: 217 us, 1: 366 us here)
 SUM_BLOCKS = 1024  # slices of the pairs and of the discs in the block sums (backend.sums)
+GUARD_OFF, GUARD_STOP, GUARD_LAST = 0, 1, 2  # the overlap guard of _pair_sums
 
 STOP_REBUILD = 1
 STOP_ERROR = 2
@@ -823,22 +824,30 @@ class Simulation:
                 self._stop[None] |= STOP_REBUILD
 
     @ti.func
-    def _pair_sums(self, pb: ti.template(), L, lo, hi, r_min2):
+    def _pair_sums(self, pb: ti.template(), L, lo, hi, guard: ti.template()):
         """The stress sums (3,) N m (-sum of f d over the listed pairs lo .. hi - 1, in index
-        order: compressive positive), the last of those pairs closer than sqrt(r_min2) (or -1)
-        and its overlap / R; under the net friction bound, the bearing flags of the discs of
-        their touching pairs in net compression (each writes 1)."""
+        order: compressive positive); under the net friction bound, the bearing flags of the
+        discs of their touching pairs in net compression (each writes 1). The overlap guard
+        (pairs closer than 2R - numerics.max_overlap): ``guard`` = GUARD_OFF none, GUARD_STOP
+        the stop of each such pair, set in the loop (the serial sums: the loop the step kernels
+        have always compiled, so the same bits on each), GUARD_LAST the last such pair and its
+        overlap / R returned (-1: none; a slice of the block sums)."""
         sxx = 0.0
         syy = 0.0
         sxy = 0.0
         over = -1
         over_value = 0.0
+        r_min2 = self._overlap_radius2()
         ti.loop_config(serialize=True)
         for k in range(lo, hi):
             d = min_image_inside(self.position[pb.pair_j[k]] - self.position[pb.pair_i[k]], L)
-            if d.dot(d) < r_min2:
-                over = k
-                over_value = (2.0 * self.model.radius - d.norm()) / self.model.radius
+            if ti.static(guard == GUARD_STOP):
+                if d.dot(d) < r_min2:
+                    self._overlap_stop(k, (2.0 * self.model.radius - d.norm()) / self.model.radius)
+            if ti.static(guard == GUARD_LAST):
+                if d.dot(d) < r_min2:
+                    over = k
+                    over_value = (2.0 * self.model.radius - d.norm()) / self.model.radius
             f = pb.force[k]
             if ti.static(self.model.free_spin):  # touching, net normal force -f.n > 0
                 if d.dot(d) < 4.0 * self.model.radius ** 2 and f.dot(d) < 0.0:
@@ -884,26 +893,23 @@ class Simulation:
 
     @ti.func
     def _overlap_stop(self, over, over_value):
-        """The overlap guard's stop for pair ``over`` (-1: none) at ``over_value`` = overlap / R."""
-        if over >= 0:
-            self._err[None] = ERR_OVERLAP
-            self._err_value[None] = over_value
-            self._err_index[None] = over
-            self._stop[None] |= STOP_ERROR
+        """The overlap guard's stop for pair ``over`` at ``over_value`` = overlap / R."""
+        self._err[None] = ERR_OVERLAP
+        self._err_value[None] = over_value
+        self._err_index[None] = over
+        self._stop[None] |= STOP_ERROR
 
     @ti.func
     def _measure_now(self, pb: ti.template(), guard: ti.template()):
         """Stress (N/m, compressive positive) and kinetic energy (J); serial sums, fixed order.
-        With ``guard`` (in the run) an overlap beyond numerics.max_overlap stops the run."""
+        With ``guard`` = GUARD_STOP (in the run) an overlap beyond numerics.max_overlap stops the
+        run; GUARD_OFF between runs."""
         L = self.box[None]
         if ti.static(self.model.free_spin):
             ti.loop_config(serialize=True)
             for i in range(self.n):
                 self._bearing[i] = 0
-        s, over, over_value = self._pair_sums(pb, L, 0, self.nl.npairs[None],
-                                              self._overlap_radius2())
-        if ti.static(guard):
-            self._overlap_stop(over, over_value)
+        s, _, _ = self._pair_sums(pb, L, 0, self.nl.npairs[None], guard)
         s, ke, ke_free = self._disc_sums(0, self.n, s)
         area = L[0] * L[1]
         self._stress[None] = ti.Vector([s[0] / area, s[1] / area, s[2] / area])
@@ -925,7 +931,7 @@ class Simulation:
                 self._bearing[i] = 0
         for b in range(SUM_BLOCKS):
             s, over, over_value = self._pair_sums(pb, L, _slice(b, npairs),
-                                                  _slice(b + 1, npairs), self._overlap_radius2())
+                                                  _slice(b + 1, npairs), GUARD_LAST)
             self._part_pairs[b] = s
             self._part_over[b] = over
             self._part_over_value[b] = over_value
@@ -951,7 +957,8 @@ class Simulation:
         ti.loop_config(serialize=True)
         for b in range(SUM_BLOCKS):
             s += self._part_pairs[b]
-            self._overlap_stop(self._part_over[b], self._part_over_value[b])
+            if self._part_over[b] >= 0:
+                self._overlap_stop(self._part_over[b], self._part_over_value[b])
         ti.loop_config(serialize=True)
         for b in range(SUM_BLOCKS):
             p = self._part_discs[b]
@@ -965,7 +972,7 @@ class Simulation:
 
     @ti.kernel
     def _measure_kernel(self, pb: ti.template()):
-        self._measure_now(pb, False)
+        self._measure_now(pb, GUARD_OFF)
 
     def _measure(self):
         self._measure_kernel(self.nl.pb)
@@ -980,7 +987,7 @@ class Simulation:
             if ti.static(summed):
                 self._add_slices()
             else:
-                self._measure_now(pb, True)
+                self._measure_now(pb, GUARD_STOP)
             s = self._stress[None]
             if self._servo_on[None] == 1:
                 pe = self._p_ext[None]
