@@ -242,7 +242,7 @@ def bench_profile(state, threads=(1,), steps: int = 2000, arch: str = "cpu", ker
     then ``repeat`` times ``steps`` profiled steps, of which the fastest (wall time) is kept
     (the profiler's runtime has its own kernel cache: a kernel first used in a repeat, the
     sorting rebuild say, compiles there). One row per Taichi task (an offloaded loop of a kernel: the
-    profiler's name, e.g. ``_advance_parallel_c80_0_kernel_3_range_for``): its launches and
+    profiler's name, e.g. ``_step_parallel_c128_3_kernel_3_range_for``): its launches and
     microseconds a step and its share of the tasks' total, then a row ``task = "(wall)"`` with
     the wall time a step (launch and Python costs are the difference). The profiler's timers
     slow the step; the engine rows are the speed."""
