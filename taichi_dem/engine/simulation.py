@@ -133,7 +133,8 @@ class Simulation:
             raise ValueError(f"position has shape {position.shape}: need (N, 2) with N >= 2")
         self._check_box(np.asarray(box, dtype=np.float64))
         self._warn = warn
-        self.kernel = cost.step_kernel(cfg.backend, n, live_arch=backend.current()[0])
+        arch = backend.current()[0]  # the arch Taichi runs on (the config's, or a test's)
+        self.kernel = cost.step_kernel(cfg.backend, n, live_arch=arch)
         if self.kernel == "persistent":
             problem = persistent.problem(cfg.backend.threads)
             if problem is not None:
@@ -156,7 +157,7 @@ class Simulation:
         # backend.sums: the parallel kernel's measurement in block sums (compile time)
         sums = cfg.backend.sums
         if sums == "auto":
-            sums = "serial" if backend.current()[0] == "cpu" else "blocks"
+            sums = "serial" if arch == "cpu" else "blocks"
         if sums == "blocks" and self.kernel != "parallel":
             warn(f"warning: backend.sums = 'blocks' is for the parallel kernel; the {self.kernel} "
                  "kernel sums in one loop")
