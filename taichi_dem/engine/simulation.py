@@ -910,7 +910,7 @@ class Simulation:
             ti.loop_config(serialize=True)
             for i in range(self.n):
                 self._bearing[i] = 0
-        s, _, _ = self._pair_sums(pb, L, 0, self.nl.npairs[None], guard)
+        s, _over, _value = self._pair_sums(pb, L, 0, self.nl.npairs[None], guard)
         s, ke, ke_free = self._disc_sums(0, self.n, s)
         area = L[0] * L[1]
         self._stress[None] = ti.Vector([s[0] / area, s[1] / area, s[2] / area])
