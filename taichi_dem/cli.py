@@ -70,8 +70,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="Taichi backend (backend.arch); a GPU arch times the parallel kernel "
                    "(--kernel auto)")
     b.add_argument("--sums", choices=["auto", "serial", "blocks"], default="auto",
-                   help="engine and profile: the parallel kernel's measurement sums "
-                   "(backend.sums; auto: blocks on a GPU, serial on the CPU)")
+                   help="engine and profile: the parallel kernel's measurement sums and list "
+                   "build (backend.sums; auto: blocks on a GPU, serial on the CPU)")
     b.add_argument("--precision", choices=["f64", "f32"], nargs="+", default=["f64"],
                    help="engine and profile: numerics.precision of the timed rows (the scene "
                    "is relaxed in f64 once)")

@@ -138,7 +138,9 @@ class Backend:
     # steps: "serial" in one loop (one thread: the order, so the bits, of the serial and
     # persistent kernels), "blocks" over SUM_BLOCKS fixed slices of the pairs and discs in
     # parallel, then the slices' sums in order (deterministic; equal to "serial" to rounding
-    # only), "auto" = blocks on a GPU arch, serial on the CPU (engine/simulation.py)
+    # only), "auto" = blocks on a GPU arch, serial on the CPU (engine/simulation.py); and how
+    # its neighbour list counts and sums its cells and pairs: in one thread, or ("blocks")
+    # with integer atomics and block prefix sums (the same list either way, engine/neighbor.py)
     sums: str = "auto"
 
 

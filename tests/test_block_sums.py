@@ -1,11 +1,14 @@
 """``backend.sums = "blocks"``: the parallel kernel's measurement (stress, kinetic energies,
-overlap guard, free spinners) in SUM_BLOCKS slices summed in parallel, then in slice order, the
-GPU's default (engine/simulation.py). Here on the CPU: the same values as the serial sums to
-rounding on a dense packing whose slices hold many pairs, the same bits on one and two threads,
-the overlap guard's stop and message, and the choices ``auto`` makes and refuses."""
+overlap guard, free spinners) in SUM_BLOCKS slices summed in parallel, then in slice order, and
+its neighbour list's counting sorts and prefix sums in parallel blocks, the GPU's default
+(engine/simulation.py, engine/neighbor.py). Here on the CPU: the same values as the serial sums
+to rounding on a dense packing whose slices hold many pairs, the same bits on one and two
+threads, the same list as the serial loops build, the overlap guard's stop and message, and the
+choices ``auto`` makes and refuses."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import subprocess
 import sys
@@ -21,13 +24,23 @@ N = 4000  # ~10,000 listed pairs: ~10 a slice
 R = config.Config().physics.radius
 
 
-def _dense(threads: int = 1, bound: str = "net", warn=None):
+def _dense(threads: int = 1, bound: str = "net", warn=None, sums: str = "blocks"):
     cfg = bench_config(N, "cpu", threads, "parallel").replace(
-        backend={"sums": "blocks"}, physics={"friction_bound": bound})
+        backend={"sums": sums}, physics={"friction_bound": bound})
     pos, box = dense_scene(N, cfg.physics.radius, seed=4)
     sim = Simulation(cfg, pos, box, warn=warn or (lambda *a: None))
     start_servo(sim, cfg)
     return sim
+
+
+def _list_digest(sim) -> str:
+    """A digest of the neighbour list: its cells, pairs (CSR) and j-list."""
+    nl, m = sim.nl, sim.nl.npairs[None]
+    h = hashlib.sha256()
+    for a in (nl.cell_items.to_numpy(), nl.pair_start.to_numpy(), nl.pb.pair_j.to_numpy()[:m],
+              nl.jstart.to_numpy(), nl.pb.jlist.to_numpy()[:m]):
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 def _measured(sim) -> tuple[np.ndarray, float, float]:
@@ -37,6 +50,7 @@ def _measured(sim) -> tuple[np.ndarray, float, float]:
 def test_block_sums_equal_the_serial_sums_to_rounding():
     sim = _dense()  # the net friction bound: free spinners left out of the test's energy
     assert sim.sums == "blocks" and sim.kernel == "parallel" and sim.model.free_spin
+    assert sim.nl.blocks  # the list build in blocks too
     sim.run(200)  # 20 measurements, the last at step 200
     assert sim.step == 200 and int(sim._part_step[None]) == 200
     assert sim.nl.npairs[None] >= 8 * SUM_BLOCKS  # slices of many pairs, not of one
@@ -57,12 +71,14 @@ import test_block_sums as t
 threads = int(sys.argv[1])
 backend.init("cpu", threads, "f64")
 sim = t._dense(threads)
+built = t._list_digest(sim)  # the list the Simulation built from the scene
 sim.run(300)
 st = sim.state()
 stress, ke_test, ke = t._measured(sim)
 print(json.dumps({"x": st.position.tobytes().hex(), "v": st.velocity.tobytes().hex(),
                   "w": st.angular_velocity.tobytes().hex(), "box": st.box.tobytes().hex(),
-                  "stress": stress.tobytes().hex(), "ke": [ke_test, ke], "step": sim.step}))
+                  "stress": stress.tobytes().hex(), "ke": [ke_test, ke], "step": sim.step,
+                  "list": built}))
 """
 
 
@@ -74,6 +90,10 @@ def test_block_sums_are_the_same_bits_on_one_and_two_threads():
         assert res.returncode == 0, res.stderr[-3000:]
         out.append(json.loads(res.stdout.splitlines()[-1]))
     assert out[0]["step"] == 300 and out[0] == out[1]
+    # the block mode's list (atomic counts, block prefix sums, sorted scatters; two threads
+    # racing in the second process) is the list of the serial loops
+    serial_lists = _dense(sums="serial")
+    assert not serial_lists.nl.blocks and _list_digest(serial_lists) == out[1]["list"]
 
 
 def test_overlap_guard_stops_the_run_from_the_block_sums():

@@ -52,6 +52,10 @@ def config_points(seed, n, box, edge_frac):
 
 # ---- the list kernels alone (one NeighborList of NMAX discs per loop mode, compiled once) -----
 NMAX = 64
+SCAN_BLOCK = 4  # the block prefix sums in many blocks (NMAX discs, up to 256 cells)
+# the list's loop modes: serial loops; parallel per-disc loops with the counting sorts and
+# prefix sums in one thread (the CPU's parallel kernel); all parallel, in blocks (a GPU's)
+MODES = ("serial", "parallel", "blocks")
 
 
 class _Lists:
@@ -59,13 +63,14 @@ class _Lists:
         self.position = ti.Vector.field(2, ti.f64, NMAX)
         self.box = ti.Vector.field(2, ti.f64, ())
         self.slot_j = ti.field(ti.i32, NMAX * NMAX)  # room for up to NMAX slots per disc
-        self.lists = {serial: neighbor.NeighborList(NMAX, RL, MODEL.skin, MODEL.dt, ti.f64, serial,
-                                                    pair_capacity=NMAX, block=1)
-                      for serial in (False, True)}
+        self.lists = {mode: neighbor.NeighborList(NMAX, RL, MODEL.skin, MODEL.dt, ti.f64,
+                                                  mode == "serial", pair_capacity=NMAX, block=1,
+                                                  blocks=mode == "blocks", scan_block=SCAN_BLOCK)
+                      for mode in MODES}
 
-    def pairs(self, x, box, capacity=None, slots=None, serial=False):
+    def pairs(self, x, box, capacity=None, slots=None, mode="blocks"):
         n = len(x)
-        nl = self.lists[serial]
+        nl = self.lists[mode]
         xp = np.zeros((NMAX, 2))
         xp[:n] = x
         self.position.from_numpy(xp)
@@ -81,7 +86,14 @@ class _Lists:
         pi = nl.pb.pair_i.to_numpy()[:total]
         pj = nl.pb.pair_j.to_numpy()[:total]
         return total, (pi, pj, nl.pair_start.to_numpy()[: n + 1], nl.cell_items.to_numpy()[:n],
-                       nl.cell_of.to_numpy()[:n], (ncx, ncy))
+                       nl.cell_of.to_numpy()[:n], (ncx, ncy),
+                       nl.cell_start.to_numpy()[: ncx * ncy + 1])
+
+    def jlist(self, mode):
+        """The j-list of the last :meth:`pairs` list of NMAX discs: (jstart, pair ids)."""
+        nl = self.lists[mode]
+        nl._build_jlist(nl.pb)
+        return nl.jstart.to_numpy(), nl.pb.jlist.to_numpy()[: nl.npairs[None]]
 
 
 @pytest.fixture(scope="module")
@@ -92,40 +104,87 @@ def fields():
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, NMAX),
        wx=st.floats(2.0, 6.5), wy=st.floats(2.0, 6.5), edge=st.sampled_from([0.0, 0.3, 1.0]),
-       serial=st.booleans())
-def test_half_list_equals_brute_force(fields, seed, n, wx, wy, edge, serial):
+       mode=st.sampled_from(MODES))
+def test_half_list_equals_brute_force(fields, seed, n, wx, wy, edge, mode):
     box = np.array([wx * RL, wy * RL])
     x = config_points(seed, n, box, edge)
-    total, out = fields.pairs(x, box, serial=serial)
-    pi, pj, start, items, cell_of, (ncx, ncy) = out
+    total, out = fields.pairs(x, box, mode=mode)
+    pi, pj, start, items, cell_of, (ncx, ncy), cell_start = out
     assert np.all(pi < pj)
     got = set(zip(pi.tolist(), pj.tolist()))
     assert len(got) == total  # no duplicates
     want, info = brute_pairs(x, box, RL)
     fuzzy = borderline(info, RL)
     assert got - fuzzy == want - fuzzy
-    # grouped by i (CSR), counting sort is a stable permutation of the discs
-    assert np.all(np.diff(start) >= 0) and start[-1] == total
+    # grouped by i (CSR); the counting sort gives each cell's discs in increasing order
+    assert np.array_equal(start, np.concatenate([[0], np.cumsum(np.bincount(pi, minlength=n))]))
     for i in range(n):
         assert np.all(pi[start[i]:start[i + 1]] == i)
-    assert sorted(items.tolist()) == list(range(n))
-    assert np.all(np.diff(cell_of[items]) >= 0)
+    assert np.array_equal(items, np.argsort(cell_of, kind="stable"))
+    counts = np.bincount(cell_of, minlength=ncx * ncy)
+    assert np.array_equal(cell_start, np.concatenate([[0], np.cumsum(counts)]))
     assert (ncx == 1 or ncx >= 3) and (ncy == 1 or ncy >= 3)
 
 
-def test_overflow_is_reported_not_truncated(fields):
+@pytest.mark.parametrize("n", [2, 5, 17, NMAX])
+def test_list_modes_give_the_same_list(fields, n):
+    """The block mode's atomic counts, block prefix sums (over many blocks here) and sorted
+    scatters give the serial list's cells, pairs and j-list entry for entry, as the parallel
+    mode's per-disc loops do."""
+    box = np.array([5.3 * RL, 4.1 * RL])  # 5 x 4 cells
+    x = config_points(5 + n, n, box, 0.3)
+    lists = {}
+    for mode in MODES:
+        total, out = fields.pairs(x, box, mode=mode)
+        fields.lists[mode].npairs[None] = total
+        lists[mode] = (total, out, fields.jlist(mode))
+    total, out, (jstart, jl) = lists["serial"]
+    assert total > 0 or n == 2
+    for mode in ("parallel", "blocks"):
+        total_m, out_m, (jstart_m, jl_m) = lists[mode]
+        assert total_m == total, mode
+        for a, b in zip(out, out_m, strict=True):
+            assert np.array_equal(np.asarray(a), np.asarray(b)), mode
+        assert np.array_equal(jstart, jstart_m) and np.array_equal(jl, jl_m), mode
+    pj = out[1]  # the j-list: the pairs grouped by their second disc, in pair order
+    assert np.array_equal(jl, np.argsort(pj, kind="stable"))
+    assert np.array_equal(jstart, np.concatenate([[0], np.cumsum(np.bincount(pj, minlength=NMAX))]))
+
+
+def test_sort_range_sorts_each_segment():
+    """The parallel list's per-cell / per-disc sort, on segments in any order (this process
+    runs one thread, so the list's atomic scatters above arrive already sorted)."""
+    rng = np.random.default_rng(11)
+    sizes = rng.integers(0, 9, 200)
+    start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int32)
+    values = rng.integers(0, 50, int(start[-1])).astype(np.int32)  # repeats too
+    a = ti.field(ti.i32, len(values))
+    a.from_numpy(values)
+
+    @ti.kernel
+    def sort_segments(a: ti.template(), start: ti.types.ndarray()):
+        for c in range(start.shape[0] - 1):
+            neighbor._sort_range(a, start[c], start[c + 1])
+
+    sort_segments(a, start)
+    want = np.concatenate([np.sort(values[lo:hi]) for lo, hi in zip(start[:-1], start[1:])])
+    assert np.array_equal(a.to_numpy(), want)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_overflow_is_reported_not_truncated(fields, mode):
     rng = np.random.default_rng(3)
     box = np.array([3.0 * RL, 3.0 * RL])
     x = rng.random((40, 2)) * box
-    total, out = fields.pairs(x, box)
+    total, out = fields.pairs(x, box, mode=mode)
     assert out is not None and total > 10
-    (total2, most), out2 = fields.pairs(x, box, capacity=10)
+    (total2, most), out2 = fields.pairs(x, box, capacity=10, mode=mode)
     assert out2 is None and total2 == total
     # the per-disc scratch slots: a full one is reported with the count it needed
     per_disc = np.bincount(out[0], minlength=40)
-    (total3, most3), out3 = fields.pairs(x, box, slots=int(per_disc.max()) - 1)
+    (total3, most3), out3 = fields.pairs(x, box, slots=int(per_disc.max()) - 1, mode=mode)
     assert out3 is None and total3 == total and most3 == per_disc.max()
-    total4, out4 = fields.pairs(x, box, slots=int(per_disc.max()))
+    total4, out4 = fields.pairs(x, box, slots=int(per_disc.max()), mode=mode)
     assert out4 is not None and total4 == total
 
 

@@ -3,8 +3,11 @@
 Like jax-md's ``partition.py``, the list is an object of its own (:class:`NeighborList`), built
 for N discs and rebuilt from the positions whenever the discs may have used up the skin.
 
-* **Cell grid.** Discs are binned into ncx x ncy cells of size >= r_list by a counting sort
-  (serial count and prefix sum: deterministic). Along an axis with fewer than 3 cells the grid
+* **Cell grid.** Discs are binned into ncx x ncy cells of size >= r_list by a counting sort,
+  deterministic: counted, summed and scattered in one thread, or, in ``blocks`` (a GPU's
+  choice, where one thread is slow: ``backend.sums``), counted with integer atomics, summed by
+  blocks (:meth:`NeighborList._prefix_sum`) and each cell's discs sorted after the atomic
+  scatter; both give each cell's discs in increasing order, the same cells. Along an axis with fewer than 3 cells the grid
   uses a single cell (the 3 x 3 stencil would otherwise visit the same cell twice). The grid cap
   per axis comes from N alone, so the grid, and with it the pair order and every floating-point
   sum, depends only on the current box (bitwise resume). The caller guarantees L >= 2 r_list on
@@ -13,7 +16,8 @@ for N discs and rebuilt from the positions whenever the discs may have used up t
   (minimum image), as a CSR grouped by i: ``pair_start``; the pairs themselves live in the
   :class:`PairBuffer`, padded to whole blocks of ``block`` pairs with a dummy pair (0, 1). The
   j-list (``jstart``, ``pb.jlist``) groups the same pairs by their second disc, so a disc can
-  gather its forces in a fixed order without atomics.
+  gather its forces in a fixed order without atomics (in ``blocks`` built the cell grid's way:
+  atomic counts, block prefix sum, atomic scatter, each disc's pairs sorted).
 * **History transfer.** Before a rebuild the current list becomes the previous one (``old_start``,
   ``pb.old_j``, ``pb.old_xi``) and ``old_of_new`` maps each disc slot to its slot in that list
   (the discs are renumbered when sorted by cell); a new pair takes the tangential stretch of the
@@ -43,6 +47,7 @@ from taichi_dem.engine import backend
 REBUILT = 0  # codes of NeighborList.rebuild_fused
 BAD_BOX = 1
 OVERFLOW = 2
+SCAN_BLOCK = 1024  # entries one task of a parallel list's prefix sum adds up in order
 
 
 def grid_shape(box, r_list: float, max_cells: tuple[int, int]) -> tuple[int, int]:
@@ -86,6 +91,19 @@ def _wrap(c, nc):
     return ti.select(c < 0, c + nc, ti.select(c >= nc, c - nc, c))
 
 
+@ti.func
+def _sort_range(a: ti.template(), lo, hi):
+    """Insertion sort of a[lo:hi] in increasing order (a cell's discs, a disc's j-list pairs:
+    a few entries each)."""
+    for s in range(lo + 1, hi):
+        v = a[s]
+        t = s
+        while t > lo and a[t - 1] > v:
+            a[t] = a[t - 1]
+            t -= 1
+        a[t] = v
+
+
 def bucket(capacity: int) -> int:
     """The smallest size >= ``capacity`` (and >= 64) of the form 2^k or 3 * 2^k: at most 1.5x
     the request, few distinct sizes (module docstring)."""
@@ -120,11 +138,13 @@ class NeighborList:
     """Half Verlet list of ``n`` discs with list radius ``r_list`` (m) and ``skin`` (m), for a
     step ``dt`` (s) (the skin test predicts one step ahead); ``fp`` the float type, ``serial``
     (compile-time) runs the per-disc loops serially, ``pair_capacity`` the initial pairs per
-    disc of the pair buffer, ``block`` the pair-loop block the list is padded to. See the
-    module docstring."""
+    disc of the pair buffer, ``block`` the pair-loop block the list is padded to; ``blocks``
+    (compile-time, parallel lists only) the counting sorts and prefix sums in parallel, in
+    blocks of ``scan_block`` entries for the sums. See the module docstring."""
 
     def __init__(self, n: int, r_list: float, skin: float, dt: float, fp, serial: bool,
-                 pair_capacity: int, block: int):
+                 pair_capacity: int, block: int, blocks: bool = False,
+                 scan_block: int = SCAN_BLOCK):
         backend.keep_alive(self)
         self.n = n
         self.r_list = float(r_list)
@@ -132,6 +152,7 @@ class NeighborList:
         self.dt = float(dt)
         self.fp = fp
         self.serial = serial
+        self.blocks = bool(blocks) and not serial
         self.block = int(block)
         cap = max(8, math.isqrt(4 * n))  # from N alone (see module docstring)
         self.max_cells = (cap, cap)
@@ -140,6 +161,10 @@ class NeighborList:
         self.cell_start = ti.field(ti.i32, ncell + 1)
         self.cell_cursor = ti.field(ti.i32, ncell + 1)
         self.cell_items = ti.field(ti.i32, n)
+        self.scan_block = int(scan_block)
+        # the block prefix sums' running offset per block, over the longest array summed
+        self.scan_offset = (ti.field(ti.i32, max(ncell, n) // self.scan_block + 2)
+                            if self.blocks else None)
         self.slots = 12  # scratch slots per disc for the list build (grows on overflow)
         self.slot_j = ti.field(ti.i32, n * self.slots)
         self.pair_start = ti.field(ti.i32, n + 1)
@@ -452,19 +477,53 @@ class NeighborList:
 
     @ti.func
     def _sort_into_cells(self, n, ncell):
-        """The counting sort of :meth:`bin` once ``cell_of`` is set and the cells cleared
-        (serial: stable, deterministic)."""
-        ti.loop_config(serialize=True)
-        for i in range(n):
-            self.cell_start[self.cell_of[i] + 1] += 1
-        ti.loop_config(serialize=True)
-        for c in range(ncell):
-            self.cell_start[c + 1] += self.cell_start[c]
-        ti.loop_config(serialize=True)
-        for i in range(n):
-            c = self.cell_of[i]
-            self.cell_items[self.cell_start[c] + self.cell_cursor[c]] = i
-            self.cell_cursor[c] += 1
+        """The counting sort of :meth:`bin` once ``cell_of`` is set and the cells cleared: each
+        cell's discs in increasing order, in one thread (stable) or in ``blocks`` (module
+        docstring)."""
+        if ti.static(not self.blocks):
+            ti.loop_config(serialize=True)
+            for i in range(n):
+                self.cell_start[self.cell_of[i] + 1] += 1
+            ti.loop_config(serialize=True)
+            for c in range(ncell):
+                self.cell_start[c + 1] += self.cell_start[c]
+            ti.loop_config(serialize=True)
+            for i in range(n):
+                c = self.cell_of[i]
+                self.cell_items[self.cell_start[c] + self.cell_cursor[c]] = i
+                self.cell_cursor[c] += 1
+        else:
+            for i in range(n):
+                ti.atomic_add(self.cell_start[self.cell_of[i] + 1], 1)
+            self._prefix_sum(self.cell_start, ncell)
+            for i in range(n):
+                c = self.cell_of[i]
+                self.cell_items[self.cell_start[c] + ti.atomic_add(self.cell_cursor[c], 1)] = i
+            for c in range(ncell):
+                _sort_range(self.cell_items, self.cell_start[c], self.cell_start[c + 1])
+
+    @ti.func
+    def _prefix_sum(self, a: ti.template(), m):
+        """In place a[k] = a[0] + ... + a[k] for k = 0 .. m: in one thread, or in ``blocks`` of
+        ``scan_block`` entries summed in parallel, their offsets in one thread, then added in
+        parallel (integers: the same sums in any order; top-level loops: call it at a kernel's
+        top level)."""
+        if ti.static(not self.blocks):
+            ti.loop_config(serialize=True)
+            for k in range(m):
+                a[k + 1] += a[k]
+        else:
+            B = ti.static(self.scan_block)
+            blocks = m // B + 1  # entries 0 .. m
+            for b in range(blocks):
+                for k in range(b * B + 1, ti.min(b * B + B, m + 1)):
+                    a[k] += a[k - 1]
+            self.scan_offset[0] = 0
+            ti.loop_config(serialize=True)
+            for b in range(blocks):
+                self.scan_offset[b + 1] = self.scan_offset[b] + a[ti.min(b * B + B, m + 1) - 1]
+            for k in range(B, m + 1):
+                a[k] += self.scan_offset[k // B]
 
     @ti.kernel
     def half_list(self, position: ti.template(), box: ti.template(), n: ti.i32, ncx: ti.i32,
@@ -487,9 +546,10 @@ class NeighborList:
         for i in range(n):
             self.pair_start[i + 1] = self._partners(position, L, i, ncx, ncy, slot_j, slots)
         got = self._count_to_start(n)
-        if got[0] <= capacity and got[1] <= slots:
-            ti.loop_config(serialize=self.serial)
-            for i in range(n):
+        fits = got[0] <= capacity and got[1] <= slots
+        ti.loop_config(serialize=self.serial)
+        for i in range(n):  # top level, parallel on a parallel list (not inside an "if")
+            if fits:
                 self._compact(pb, i, slot_j, slots)
         return got
 
@@ -540,14 +600,19 @@ class NeighborList:
 
     @ti.func
     def _count_to_start(self, n):
-        """Per-disc counts in pair_start[1:] -> the CSR starts (serial prefix sum); returns
-        (number of pairs, largest count)."""
+        """Per-disc counts in pair_start[1:] -> the CSR starts (prefix sum: in one thread, or
+        :meth:`_prefix_sum`'s in ``blocks``); returns (number of pairs, largest count)."""
         self.pair_start[0] = 0
         most = 0
-        ti.loop_config(serialize=True)
-        for i in range(n):
-            most = ti.max(most, self.pair_start[i + 1])
-            self.pair_start[i + 1] += self.pair_start[i]
+        if ti.static(not self.blocks):
+            ti.loop_config(serialize=True)
+            for i in range(n):
+                most = ti.max(most, self.pair_start[i + 1])
+                self.pair_start[i + 1] += self.pair_start[i]
+        else:
+            for i in range(n):
+                ti.atomic_max(most, self.pair_start[i + 1])
+            self._prefix_sum(self.pair_start, n)
         return ti.Vector([self.pair_start[n], most])
 
     @ti.func
@@ -633,24 +698,35 @@ class NeighborList:
 
     @ti.func
     def _build_jlist_f(self, pb: ti.template()):
-        """CSR of the pairs in which each disc is the second member (serial, deterministic)."""
+        """CSR of the pairs in which each disc is the second member, each disc's in increasing
+        pair order (in one thread, or in ``blocks`` as the cell grid: module docstring)."""
         ti.loop_config(serialize=self.serial)
         for i in range(self.n + 1):
             self.jstart[i] = 0
         ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self.jcursor[i] = 0
-        ti.loop_config(serialize=True)
-        for k in range(self.npairs[None]):
-            self.jstart[pb.pair_j[k] + 1] += 1
-        ti.loop_config(serialize=True)
-        for i in range(self.n):
-            self.jstart[i + 1] += self.jstart[i]
-        ti.loop_config(serialize=True)
-        for k in range(self.npairs[None]):
-            j = pb.pair_j[k]
-            pb.jlist[self.jstart[j] + self.jcursor[j]] = k
-            self.jcursor[j] += 1
+        if ti.static(not self.blocks):
+            ti.loop_config(serialize=True)
+            for k in range(self.npairs[None]):
+                self.jstart[pb.pair_j[k] + 1] += 1
+            ti.loop_config(serialize=True)
+            for i in range(self.n):
+                self.jstart[i + 1] += self.jstart[i]
+            ti.loop_config(serialize=True)
+            for k in range(self.npairs[None]):
+                j = pb.pair_j[k]
+                pb.jlist[self.jstart[j] + self.jcursor[j]] = k
+                self.jcursor[j] += 1
+        else:
+            for k in range(self.npairs[None]):
+                ti.atomic_add(self.jstart[pb.pair_j[k] + 1], 1)
+            self._prefix_sum(self.jstart, self.n)
+            for k in range(self.npairs[None]):
+                j = pb.pair_j[k]
+                pb.jlist[self.jstart[j] + ti.atomic_add(self.jcursor[j], 1)] = k
+            for j in range(self.n):
+                _sort_range(pb.jlist, self.jstart[j], self.jstart[j + 1])
 
     @ti.kernel
     def _reset_reference(self, position: ti.template(), box: ti.template(), rate: ti.template()):

@@ -242,7 +242,7 @@ class Simulation:
                                   (self._step, self._team_step), (self._time, self._team_time),
                                   (self._calm, self._team_calm))
         self.nl = NeighborList(n, md.r_list, md.skin, self.dt, fp, self.serial,
-                               cfg.numerics.pair_capacity, LANES)
+                               cfg.numerics.pair_capacity, LANES, blocks=self.sums == "blocks")
         self.set_state(fresh_state(position, box, velocity, angular_velocity))
 
     # ------------------------------------------------------------------ state in and out

@@ -25,8 +25,9 @@ the code measured: :func:`source_version`).
   kernel profiler (:func:`bench_profile`; the GPU's counterpart of ``phases``).
 * ``--scene loose`` (engine, phases and profile): the loose start of an oedometer run instead
   of the dense packing (:mod:`taichi_dem.tools.scenes`).
-* ``--sums serial|blocks`` (engine and profile): the parallel kernel's measurement sums
-  (``backend.sums``; the default ``auto``: blocks on a GPU, serial on the CPU).
+* ``--sums serial|blocks`` (engine and profile): the parallel kernel's measurement sums and
+  its list build's counting sorts and prefix sums (``backend.sums``; the default ``auto``:
+  blocks on a GPU, serial on the CPU).
 * ``--precision f64 f32`` (engine and profile): a row per precision from the same relaxed
   state; ``--arch cuda`` (or another GPU arch) times the GPU (rows name it: :func:`machine`).
 """
