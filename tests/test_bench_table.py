@@ -94,6 +94,12 @@ def test_lammps_table_one_line_per_invocation(tmp_path):
                         "| 33.00 M (persistent) | 12.00 M | 2.8 | 1.38 | 4.0e-07 | 2.0e-08 |")
     assert "| 12.00 M (serial) | 6.00 M | 2.0 | 16.50 M (persistent) | 12.00 M | 1.4 |" in lines[1]
     assert "| 33.00 M (persistent) |  |  | 1.38 | 3.0e-07 |" in lines[2]  # unmeasured: empty cells
+    summary = text[text.index("over the invocations above"):]
+    assert ("| AMD EPYC, 2 CPUs | 3 | 2.0–4.0 (median 4.0) | 1.4–2.8 (median 2.1) "
+            "| 1.38–1.38 (median 1.38) |") in summary  # b.jsonl's invocation has no 2-rank ratio
+    b_only = bench_table.tables(bench_table.read_rows([two]), "lammps")
+    assert b_only.endswith("| AMD EPYC, 2 CPUs | 1 | 4.0 |\n")  # one value: no range; LAMMPS
+    # ran on one rank only there, so there is no 2-rank column
     assert "engine, dense" not in text  # --table lammps: the repeated engine rows are not tabled
     assert "engine, dense" in bench_table.tables(bench_table.read_rows([one]))
     with pytest.raises(ValueError, match="table kind 'gpu'"):
@@ -161,13 +167,19 @@ def test_profile_table(tmp_path):
             {**row("parallel", "(wall)", 250.0, None), "tasks_us_per_step": 102.0},
             row("serial", "_advance_serial_c124_4_kernel_0_serial", 64.0, 0.01),
             {**row("serial", "(wall)", 66.0, None), "tasks_us_per_step": 64.0}]
-    path = _write(tmp_path / "profile.jsonl", rows)
+    loose = [{**r, "scene": "loose"} for r in rows[-2:]]  # the same N and kernel, another scene
+    loose[0]["us_per_step"], loose[1]["us_per_step"] = 80.0, 90.0
+    path = _write(tmp_path / "profile.jsonl", rows + loose)
     text = bench_table.tables(bench_table.read_rows([path]), "profile")
-    lines = [line for line in text.splitlines() if line.startswith("| cpu |")]
-    assert lines == [  # kernels in ORDER (serial first), tasks costliest first
-        "| cpu | f64 | 9,000 | 2 | serial | 66.0 | 64.0 | 0.97 | 0.01 | _advance_serial #0 serial 64.0 |",
-        "| cpu | f64 | 9,000 | 2 | parallel | 250.0 | 102.0 | 0.41 | 3.00 | _step_parallel #3 "
-        "range_for 96.0; half_list #1 range_for 3.5; _step_parallel #0 serial 2.0 |"]
+    lines = [line for line in text.splitlines() if "| cpu |" in line]
+    assert lines == [  # scenes apart (rows without one are dense), kernels in ORDER (serial
+        # first), tasks costliest first
+        "| dense | cpu | f64 | 9,000 | 2 | serial | 66.0 | 64.0 | 0.97 | 0.01 | _advance_serial #0 "
+        "serial 64.0 |",
+        "| dense | cpu | f64 | 9,000 | 2 | parallel | 250.0 | 102.0 | 0.41 | 3.00 | _step_parallel #3 "
+        "range_for 96.0; half_list #1 range_for 3.5; _step_parallel #0 serial 2.0 |",
+        "| loose | cpu | f64 | 9,000 | 2 | serial | 90.0 | 64.0 | 0.71 | 0.01 | _advance_serial #0 "
+        "serial 80.0 |"]
     assert bench_table.task_label("snode_reader_70_kernel_0_serial") == "snode_reader_70_kernel_0_serial"
 
 

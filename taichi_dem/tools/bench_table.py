@@ -26,6 +26,8 @@ import os
 import re
 import sys
 
+import numpy as np
+
 from taichi_dem.tools.markdown import table as markdown_table
 
 ORDER = ("serial", "persistent", "parallel")
@@ -116,41 +118,81 @@ def invocations(rows: list[dict]) -> list[list[dict]]:
     return [g for g in groups if any(r["what"] == "lammps" for r in g)]
 
 
+def _side_by_side(rows: list[dict]) -> tuple[list[int], list[dict]]:
+    """The MPI rank counts measured, and per bench invocation with LAMMPS rows: its file,
+    commit, machine and N, our fastest kernel per thread count t (``ours[t] = (rate,
+    kernel)``), LAMMPS per rank count (``lammps[t] = rate``), in particle-steps/s, the largest
+    per-disc force difference (F0) and the relative pressure difference of the same state."""
+    groups = invocations(rows)
+    counts = sorted({r["ranks"] for g in groups for r in g if r["what"] == "lammps"})
+    found = []
+    for g in groups:
+        lmp = {r["ranks"]: r for r in g if r["what"] == "lammps"}
+        first = next(iter(lmp.values()))
+        ours = [r for r in g if r["what"] == "engine" and r["n"] == first["n"]]
+        best = {}
+        for t in counts:
+            mine = [r for r in ours if r["threads"] == t]
+            if mine:
+                top = max(mine, key=lambda r: r["particle_steps_per_s"])
+                best[t] = (top["particle_steps_per_s"], top["kernel"])
+        p_l, p_t = first["pressure_lammps"], first["pressure_taichi_dem"]
+        found.append({"source": first["source"], "commit": first.get("commit") or "–",
+                      "machine": next((r.get("machine", "") for r in ours), ""),
+                      "n": first["n"], "ours": best,
+                      "lammps": {t: r["particle_steps_per_s"] for t, r in lmp.items()},
+                      "force_diff_max": max(r["force_diff_max"] for r in lmp.values()),
+                      "pressure_diff": abs(p_t - p_l) / abs(p_l)})
+    return counts, found
+
+
 def lammps_table(rows: list[dict]) -> str:
     """Markdown: one line per bench invocation with LAMMPS rows: our fastest kernel on t
     threads and LAMMPS on t ranks (particle-steps/s), their ratio, ours on t threads over ours
     on the fewest, the largest per-disc force difference (in F0) and the relative difference of
     the pressures of the same state."""
-    groups = invocations(rows)
-    counts = sorted({r["ranks"] for g in groups for r in g if r["what"] == "lammps"})
+    counts, found = _side_by_side(rows)
     head = ["file, commit", "machine", "N"]
     for t in counts:
         head += [f"ours, {t} (fastest kernel)", f"LAMMPS, {t}", f"ours / LAMMPS, {t}"]
     head += [f"ours, {t} / ours, {counts[0]}" for t in counts[1:]]
     head += ["force difference max (F0)", "pressure difference (relative)"]
     lines = []
-    for g in groups:
-        lmp = {r["ranks"]: r for r in g if r["what"] == "lammps"}
-        first = next(iter(lmp.values()))
-        ours = [r for r in g if r["what"] == "engine" and r["n"] == first["n"]]
-        machine = next((r.get("machine", "") for r in ours), "")
-        out = [f"{first['source']}, {first.get('commit') or '–'}", machine, f"{first['n']:,}"]
-        fastest = {}
+    for f in found:
+        out = [f"{f['source']}, {f['commit']}", f["machine"], f"{f['n']:,}"]
         for t in counts:
-            mine = [r for r in ours if r["threads"] == t]
-            best = max(mine, key=lambda r: r["particle_steps_per_s"]) if mine else None
-            if best:
-                fastest[t] = best["particle_steps_per_s"]
-            theirs = lmp.get(t)
-            out.append(f"{best['particle_steps_per_s'] / 1e6:.2f} M ({best['kernel']})" if best else "")
-            out.append(f"{theirs['particle_steps_per_s'] / 1e6:.2f} M" if theirs else "")
-            out.append(f"{best['particle_steps_per_s'] / theirs['particle_steps_per_s']:.1f}"
-                       if best and theirs else "")
-        out += [f"{fastest[t] / fastest[counts[0]]:.2f}" if t in fastest and counts[0] in fastest
-                else "" for t in counts[1:]]
-        p_l, p_t = first["pressure_lammps"], first["pressure_taichi_dem"]
-        out += [f"{max(r['force_diff_max'] for r in lmp.values()):.1e}",
-                f"{abs(p_t - p_l) / abs(p_l):.1e}"]
+            best, theirs = f["ours"].get(t), f["lammps"].get(t)
+            out.append(f"{best[0] / 1e6:.2f} M ({best[1]})" if best else "")
+            out.append(f"{theirs / 1e6:.2f} M" if theirs else "")
+            out.append(f"{best[0] / theirs:.1f}" if best and theirs else "")
+        out += [f"{f['ours'][t][0] / f['ours'][counts[0]][0]:.2f}"
+                if t in f["ours"] and counts[0] in f["ours"] else "" for t in counts[1:]]
+        out += [f"{f['force_diff_max']:.1e}", f"{f['pressure_diff']:.1e}"]
+        lines.append(out)
+    return markdown_table(head, lines)
+
+
+def lammps_summary(rows: list[dict]) -> str:
+    """Markdown: per machine, over its invocations, the range and median of ours over LAMMPS
+    on t threads / ranks and of ours on t threads over ours on the fewest."""
+    counts, found = _side_by_side(rows)
+    head = ["machine", "invocations"] + [f"ours / LAMMPS, {t}" for t in counts]
+    head += [f"ours, {t} / ours, {counts[0]}" for t in counts[1:]]
+
+    def spread(values: list[float], digits: int) -> str:
+        if len(values) < 2:
+            return "".join(f"{v:.{digits}f}" for v in values)
+        return (f"{min(values):.{digits}f}–{max(values):.{digits}f} "
+                f"(median {float(np.median(values)):.{digits}f})")
+
+    lines = []
+    for machine in sorted({f["machine"] for f in found}):
+        mine = [f for f in found if f["machine"] == machine]
+        out = [machine, str(len(mine))]
+        out += [spread([f["ours"][t][0] / f["lammps"][t] for f in mine
+                        if t in f["ours"] and t in f["lammps"]], 1) for t in counts]
+        out += [spread([f["ours"][t][0] / f["ours"][counts[0]][0] for f in mine
+                        if t in f["ours"] and counts[0] in f["ours"]], 2) for t in counts[1:]]
         lines.append(out)
     return markdown_table(head, lines)
 
@@ -181,13 +223,14 @@ def task_label(name: str) -> str:
 
 
 def profile_table(rows: list[dict]) -> str:
-    """Markdown: a line per (arch, precision, N, threads, kernel) of the profile rows."""
+    """Markdown: a line per (scene, arch, precision, N, threads, kernel) of the profile rows."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         if r.get("what") == "profile":
-            key = (r["arch"], r["precision"], r["n"], r["threads"], ORDER.index(r["kernel"]))
+            key = (r.get("scene", "dense"), r["arch"], r["precision"], r["n"], r["threads"],
+                   ORDER.index(r["kernel"]))
             groups.setdefault(key, []).append(r)
-    head = ["arch", "precision", "N", "threads", "kernel", "wall (us a step)",
+    head = ["scene", "arch", "precision", "N", "threads", "kernel", "wall (us a step)",
             "tasks (us a step)", "tasks / wall", "task launches a step", "costliest tasks (us a step)"]
     lines = []
     for key in sorted(groups):
@@ -195,7 +238,7 @@ def profile_table(rows: list[dict]) -> str:
         tasks = sorted((r for r in groups[key] if r["task"] != "(wall)"),
                        key=lambda r: -r["us_per_step"])
         top = "; ".join(f"{task_label(r['task'])} {r['us_per_step']:.1f}" for r in tasks[:3])
-        lines.append([key[0], key[1], f"{key[2]:,}", str(key[3]), ORDER[key[4]],
+        lines.append([key[0], key[1], key[2], f"{key[3]:,}", str(key[4]), ORDER[key[5]],
                       f"{wall['us_per_step']:.1f}", f"{wall['tasks_us_per_step']:.1f}",
                       f"{wall['tasks_us_per_step'] / wall['us_per_step']:.2f}",
                       f"{sum(r['launches_per_step'] for r in tasks):.2f}", top])
@@ -255,7 +298,8 @@ def tables(rows: list[dict], kind: str | None = None) -> str:
         out.append("estimate against the start of real runs\n\n" + estimate_table(rows))
     if kind in (None, "lammps") and any(r.get("what") == "lammps" for r in rows):
         out.append("side by side with LAMMPS (particle-steps/s; t = our threads = LAMMPS's MPI "
-                   "ranks)\n\n" + lammps_table(rows))
+                   "ranks)\n\n" + lammps_table(rows) + "\nover the invocations above, per "
+                   "machine\n\n" + lammps_summary(rows))
     if kind in (None, "phases") and any(r.get("what") == "phases" for r in rows):
         out.append("where the persistent kernel's step goes (us a step; a wait is the barrier "
                    "after the phase before it)\n\n" + phases_table(rows))
