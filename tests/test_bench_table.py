@@ -169,17 +169,20 @@ def test_profile_table(tmp_path):
             {**row("serial", "(wall)", 66.0, None), "tasks_us_per_step": 64.0}]
     loose = [{**r, "scene": "loose"} for r in rows[-2:]]  # the same N and kernel, another scene
     loose[0]["us_per_step"], loose[1]["us_per_step"] = 80.0, 90.0
-    path = _write(tmp_path / "profile.jsonl", rows + loose)
+    blocks = [{**r, "sums": "blocks"} for r in rows[:2] + rows[4:5]]  # and other sums
+    path = _write(tmp_path / "profile.jsonl", rows + loose + blocks)
     text = bench_table.tables(bench_table.read_rows([path]), "profile")
     lines = [line for line in text.splitlines() if "| cpu |" in line]
-    assert lines == [  # scenes apart (rows without one are dense), kernels in ORDER (serial
-        # first), tasks costliest first
-        "| dense | cpu | f64 | 9,000 | 2 | serial | 66.0 | 64.0 | 0.97 | 0.01 | _advance_serial #0 "
-        "serial 64.0 |",
-        "| dense | cpu | f64 | 9,000 | 2 | parallel | 250.0 | 102.0 | 0.41 | 3.00 | _step_parallel #3 "
-        "range_for 96.0; half_list #1 range_for 3.5; _step_parallel #0 serial 2.0 |",
-        "| loose | cpu | f64 | 9,000 | 2 | serial | 90.0 | 64.0 | 0.71 | 0.01 | _advance_serial #0 "
-        "serial 80.0 |"]
+    assert lines == [  # scenes and sums apart (rows without them: dense, serial sums), kernels
+        # in ORDER (serial first), tasks costliest first
+        "| dense | cpu | f64 | 9,000 | 2 | serial | serial | 66.0 | 64.0 | 0.97 | 0.01 | "
+        "_advance_serial #0 serial 64.0 |",
+        "| dense | cpu | f64 | 9,000 | 2 | parallel | blocks | 250.0 | 102.0 | 0.41 | 2.00 | "
+        "_step_parallel #3 range_for 96.0; _step_parallel #0 serial 2.0 |",
+        "| dense | cpu | f64 | 9,000 | 2 | parallel | serial | 250.0 | 102.0 | 0.41 | 3.00 | "
+        "_step_parallel #3 range_for 96.0; half_list #1 range_for 3.5; _step_parallel #0 serial 2.0 |",
+        "| loose | cpu | f64 | 9,000 | 2 | serial | serial | 90.0 | 64.0 | 0.71 | 0.01 | "
+        "_advance_serial #0 serial 80.0 |"]
     assert bench_table.task_label("snode_reader_70_kernel_0_serial") == "snode_reader_70_kernel_0_serial"
 
 

@@ -223,14 +223,15 @@ def task_label(name: str) -> str:
 
 
 def profile_table(rows: list[dict]) -> str:
-    """Markdown: a line per (scene, arch, precision, N, threads, kernel) of the profile rows."""
+    """Markdown: a line per (scene, arch, precision, N, threads, kernel, sums) of the profile
+    rows (rows from before ``backend.sums`` summed serially)."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         if r.get("what") == "profile":
             key = (r.get("scene", "dense"), r["arch"], r["precision"], r["n"], r["threads"],
-                   ORDER.index(r["kernel"]))
+                   ORDER.index(r["kernel"]), r.get("sums", "serial"))
             groups.setdefault(key, []).append(r)
-    head = ["scene", "arch", "precision", "N", "threads", "kernel", "wall (us a step)",
+    head = ["scene", "arch", "precision", "N", "threads", "kernel", "sums", "wall (us a step)",
             "tasks (us a step)", "tasks / wall", "task launches a step", "costliest tasks (us a step)"]
     lines = []
     for key in sorted(groups):
@@ -238,7 +239,7 @@ def profile_table(rows: list[dict]) -> str:
         tasks = sorted((r for r in groups[key] if r["task"] != "(wall)"),
                        key=lambda r: -r["us_per_step"])
         top = "; ".join(f"{task_label(r['task'])} {r['us_per_step']:.1f}" for r in tasks[:3])
-        lines.append([key[0], key[1], key[2], f"{key[3]:,}", str(key[4]), ORDER[key[5]],
+        lines.append([key[0], key[1], key[2], f"{key[3]:,}", str(key[4]), ORDER[key[5]], key[6],
                       f"{wall['us_per_step']:.1f}", f"{wall['tasks_us_per_step']:.1f}",
                       f"{wall['tasks_us_per_step'] / wall['us_per_step']:.2f}",
                       f"{sum(r['launches_per_step'] for r in tasks):.2f}", top])
