@@ -3,12 +3,12 @@
 Like jax-md's ``partition.py``, the list is an object of its own (:class:`NeighborList`), built
 for N discs and rebuilt from the positions whenever the discs may have used up the skin.
 
-* **Cell grid.** Discs are binned into ncx x ncy cells of size >= r_list by a counting sort,
-  deterministic: counted, summed and scattered in one thread, or, in ``blocks`` (a GPU's
-  choice, where one thread is slow: ``backend.sums``), counted with integer atomics, summed by
-  blocks (:meth:`NeighborList._prefix_sum`) and each cell's discs sorted after the atomic
-  scatter; both give each cell's discs in increasing order, the same cells. Along an axis with fewer than 3 cells the grid
-  uses a single cell (the 3 x 3 stencil would otherwise visit the same cell twice). The grid cap
+* **Cell grid.** Discs are binned into ncx x ncy cells of size >= r_list by a counting sort
+  (:meth:`NeighborList._counting_sort`), deterministic: counted, summed and scattered in one
+  thread, or, in ``blocks`` (a GPU's choice, where one thread is slow: ``backend.sums``),
+  counted with integer atomics, summed by blocks (:meth:`NeighborList._prefix_sum`) and each
+  cell's discs sorted after the atomic scatter; both give each cell's discs in increasing
+  order, the same cells. Along an axis with fewer than 3 cells the grid uses a single cell (the 3 x 3 stencil would otherwise visit the same cell twice). The grid cap
   per axis comes from N alone, so the grid, and with it the pair order and every floating-point
   sum, depends only on the current box (bitwise resume). The caller guarantees L >= 2 r_list on
   both axes, so minimum-image pairs are unique.
@@ -16,8 +16,8 @@ for N discs and rebuilt from the positions whenever the discs may have used up t
   (minimum image), as a CSR grouped by i: ``pair_start``; the pairs themselves live in the
   :class:`PairBuffer`, padded to whole blocks of ``block`` pairs with a dummy pair (0, 1). The
   j-list (``jstart``, ``pb.jlist``) groups the same pairs by their second disc, so a disc can
-  gather its forces in a fixed order without atomics (in ``blocks`` built the cell grid's way:
-  atomic counts, block prefix sum, atomic scatter, each disc's pairs sorted).
+  gather its forces in a fixed order without atomics (the same counting sort, of the pairs by
+  their second disc).
 * **History transfer.** Before a rebuild the current list becomes the previous one (``old_start``,
   ``pb.old_j``, ``pb.old_xi``) and ``old_of_new`` maps each disc slot to its slot in that list
   (the discs are renumbered when sorted by cell); a new pair takes the tangential stretch of the
@@ -47,7 +47,7 @@ from taichi_dem.engine import backend
 REBUILT = 0  # codes of NeighborList.rebuild_fused
 BAD_BOX = 1
 OVERFLOW = 2
-SCAN_BLOCK = 1024  # entries one task of a parallel list's prefix sum adds up in order
+SCAN_BLOCK = 1024  # entries one task of the block prefix sums adds up in order
 
 
 def grid_shape(box, r_list: float, max_cells: tuple[int, int]) -> tuple[int, int]:
@@ -477,30 +477,36 @@ class NeighborList:
 
     @ti.func
     def _sort_into_cells(self, n, ncell):
-        """The counting sort of :meth:`bin` once ``cell_of`` is set and the cells cleared: each
-        cell's discs in increasing order, in one thread (stable) or in ``blocks`` (module
-        docstring)."""
+        """The counting sort of :meth:`bin` once ``cell_of`` is set and the cells cleared."""
+        self._counting_sort(self.cell_of, n, ncell, self.cell_start, self.cell_cursor,
+                            self.cell_items)
+
+    @ti.func
+    def _counting_sort(self, key: ti.template(), m, bins, start: ti.template(),
+                       cursor: ti.template(), out: ti.template()):
+        """Items 0 .. m-1 grouped by their bin key[k] in 0 .. bins-1: bin b's items, in
+        increasing order, are out[start[b]:start[b+1]] (start[0 .. bins] and cursor[0 .. bins-1]
+        zero on entry). In one thread (a stable scatter), or in ``blocks``: atomic counts, the
+        block prefix sum, an atomic scatter, then each bin sorted (the same result)."""
         if ti.static(not self.blocks):
             ti.loop_config(serialize=True)
-            for i in range(n):
-                self.cell_start[self.cell_of[i] + 1] += 1
+            for k in range(m):
+                start[key[k] + 1] += 1
+            self._prefix_sum(start, bins)
             ti.loop_config(serialize=True)
-            for c in range(ncell):
-                self.cell_start[c + 1] += self.cell_start[c]
-            ti.loop_config(serialize=True)
-            for i in range(n):
-                c = self.cell_of[i]
-                self.cell_items[self.cell_start[c] + self.cell_cursor[c]] = i
-                self.cell_cursor[c] += 1
+            for k in range(m):
+                b = key[k]
+                out[start[b] + cursor[b]] = k
+                cursor[b] += 1
         else:
-            for i in range(n):
-                ti.atomic_add(self.cell_start[self.cell_of[i] + 1], 1)
-            self._prefix_sum(self.cell_start, ncell)
-            for i in range(n):
-                c = self.cell_of[i]
-                self.cell_items[self.cell_start[c] + ti.atomic_add(self.cell_cursor[c], 1)] = i
-            for c in range(ncell):
-                _sort_range(self.cell_items, self.cell_start[c], self.cell_start[c + 1])
+            for k in range(m):
+                ti.atomic_add(start[key[k] + 1], 1)
+            self._prefix_sum(start, bins)
+            for k in range(m):
+                b = key[k]
+                out[start[b] + ti.atomic_add(cursor[b], 1)] = k
+            for b in range(bins):
+                _sort_range(out, start[b], start[b + 1])
 
     @ti.func
     def _prefix_sum(self, a: ti.template(), m):
@@ -699,34 +705,15 @@ class NeighborList:
     @ti.func
     def _build_jlist_f(self, pb: ti.template()):
         """CSR of the pairs in which each disc is the second member, each disc's in increasing
-        pair order (in one thread, or in ``blocks`` as the cell grid: module docstring)."""
+        pair order: :meth:`_counting_sort` of the pairs by ``pair_j``."""
         ti.loop_config(serialize=self.serial)
         for i in range(self.n + 1):
             self.jstart[i] = 0
         ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self.jcursor[i] = 0
-        if ti.static(not self.blocks):
-            ti.loop_config(serialize=True)
-            for k in range(self.npairs[None]):
-                self.jstart[pb.pair_j[k] + 1] += 1
-            ti.loop_config(serialize=True)
-            for i in range(self.n):
-                self.jstart[i + 1] += self.jstart[i]
-            ti.loop_config(serialize=True)
-            for k in range(self.npairs[None]):
-                j = pb.pair_j[k]
-                pb.jlist[self.jstart[j] + self.jcursor[j]] = k
-                self.jcursor[j] += 1
-        else:
-            for k in range(self.npairs[None]):
-                ti.atomic_add(self.jstart[pb.pair_j[k] + 1], 1)
-            self._prefix_sum(self.jstart, self.n)
-            for k in range(self.npairs[None]):
-                j = pb.pair_j[k]
-                pb.jlist[self.jstart[j] + ti.atomic_add(self.jcursor[j], 1)] = k
-            for j in range(self.n):
-                _sort_range(pb.jlist, self.jstart[j], self.jstart[j + 1])
+        self._counting_sort(pb.pair_j, self.npairs[None], self.n, self.jstart, self.jcursor,
+                            pb.jlist)
 
     @ti.kernel
     def _reset_reference(self, position: ti.template(), box: ti.template(), rate: ti.template()):
