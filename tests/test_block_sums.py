@@ -35,10 +35,8 @@ def _dense(threads: int = 1, bound: str = "net", warn=None, sums: str = "blocks"
 
 def _list_digest(sim) -> str:
     """A digest of the neighbour list: its cells, pairs (CSR) and j-list."""
-    nl, m = sim.nl, sim.nl.npairs[None]
     h = hashlib.sha256()
-    for a in (nl.cell_items.to_numpy(), nl.pair_start.to_numpy(), nl.pb.pair_j.to_numpy()[:m],
-              nl.jstart.to_numpy(), nl.pb.jlist.to_numpy()[:m]):
+    for a in sim.nl.arrays().values():
         h.update(a.tobytes())
     return h.hexdigest()
 

@@ -49,14 +49,12 @@ cfg = bench_config(600, arch, 1, kernel).replace(numerics={"precision": precisio
 backend.init(arch, 1, precision)
 pos, box = dense_scene(600, cfg.physics.radius, seed=4)
 sim = Simulation(cfg, pos, box, warn=lambda *a: None)
-nl, m = sim.nl, sim.nl.npairs[None]
-lists = np.concatenate([nl.cell_items.to_numpy(), nl.pair_start.to_numpy(),
-                        nl.pb.pair_j.to_numpy()[:m], nl.jstart.to_numpy(), nl.pb.jlist.to_numpy()[:m]])
+lists = np.concatenate(list(sim.nl.arrays().values()))  # cells, CSR, pairs, j-list
 start_servo(sim, cfg)
 f0 = sim.disc_forces()
 sim.run(steps)
 s = sim.state()
-np.savez(out, kernel=sim.kernel, sums=sim.sums, blocks=nl.blocks, lists=lists, f0=f0, position=s.position, velocity=s.velocity,
+np.savez(out, kernel=sim.kernel, sums=sim.sums, blocks=sim.nl.blocks, lists=lists, f0=f0, position=s.position, velocity=s.velocity,
          angular_velocity=s.angular_velocity, box=s.box, hist=s.history_displacement,
          stress=sim.stress_tensor(), step=sim.step, radius=cfg.physics.radius)
 """

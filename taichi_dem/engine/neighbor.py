@@ -190,6 +190,16 @@ class NeighborList:
         """Count rebuilds from zero (a fresh state: the disc-sort schedule restarts)."""
         self.rebuilds = 0
 
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The list as it stands, for comparing lists entry for entry: the cells (disc slots in
+        cell order, ``cell_items`` (n,)), the CSR starts ``pair_start`` (n+1,), the pairs'
+        second discs ``pair_j`` (npairs,), the j-list starts ``jstart`` (n+1,) and pair ids
+        ``jlist`` (npairs,)."""
+        m = self.npairs[None]
+        return {"cell_items": self.cell_items.to_numpy(), "pair_start": self.pair_start.to_numpy(),
+                "pair_j": self.pb.pair_j.to_numpy()[:m], "jstart": self.jstart.to_numpy(),
+                "jlist": self.pb.jlist.to_numpy()[:m]}
+
     # ------------------------------------------------------------------ building
     def keep_previous(self):
         """The current list becomes the previous one (history transfer source), disc slots
