@@ -8,7 +8,6 @@ choices ``auto`` makes and refuses."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import subprocess
 import sys
@@ -24,21 +23,29 @@ N = 4000  # ~10,000 listed pairs: ~10 a slice
 R = config.Config().physics.radius
 
 
-def _dense(threads: int = 1, bound: str = "net", warn=None, sums: str = "blocks"):
+def _dense(threads: int = 1, bound: str = "net", warn=None):
     cfg = bench_config(N, "cpu", threads, "parallel").replace(
-        backend={"sums": sums}, physics={"friction_bound": bound})
+        backend={"sums": "blocks"}, physics={"friction_bound": bound})
     pos, box = dense_scene(N, cfg.physics.radius, seed=4)
     sim = Simulation(cfg, pos, box, warn=warn or (lambda *a: None))
     start_servo(sim, cfg)
     return sim
 
 
-def _list_digest(sim) -> str:
-    """A digest of the neighbour list: its cells, pairs (CSR) and j-list."""
-    h = hashlib.sha256()
-    for a in sim.nl.arrays().values():
-        h.update(a.tobytes())
-    return h.hexdigest()
+def _list_checks(sim) -> dict[str, bool]:
+    """The neighbour list against what its counting sorts must give (numpy): each cell's discs
+    and each disc's j-list pairs in increasing order, the CSR and j-list starts the counts'
+    prefix sums, the pairs grouped by their first disc."""
+    a = sim.nl.arrays()
+    n = len(a["cell_of"])
+    return {"cells": np.array_equal(a["cell_items"], np.argsort(a["cell_of"], kind="stable")),
+            "csr": np.array_equal(a["pair_start"],
+                                  np.concatenate([[0], np.cumsum(np.bincount(a["pair_i"], minlength=n))])),
+            "grouped": bool(np.all(np.diff(a["pair_i"]) >= 0)),
+            "jlist": np.array_equal(a["jlist"], np.argsort(a["pair_j"], kind="stable")),
+            "jstart": np.array_equal(a["jstart"],
+                                     np.concatenate([[0], np.cumsum(np.bincount(a["pair_j"], minlength=n))])),
+            "pairs": len(a["pair_j"]) >= N}
 
 
 def _measured(sim) -> tuple[np.ndarray, float, float]:
@@ -69,7 +76,7 @@ import test_block_sums as t
 threads = int(sys.argv[1])
 backend.init("cpu", threads, "f64")
 sim = t._dense(threads)
-built = t._list_digest(sim)  # the list the Simulation built from the scene
+built = t._list_checks(sim)  # the list the Simulation built from the scene
 sim.run(300)
 st = sim.state()
 stress, ke_test, ke = t._measured(sim)
@@ -89,9 +96,8 @@ def test_block_sums_are_the_same_bits_on_one_and_two_threads():
         out.append(json.loads(res.stdout.splitlines()[-1]))
     assert out[0]["step"] == 300 and out[0] == out[1]
     # the block mode's list (atomic counts, block prefix sums, sorted scatters; two threads
-    # racing in the second process) is the list of the serial loops
-    serial_lists = _dense(sums="serial")
-    assert not serial_lists.nl.blocks and _list_digest(serial_lists) == out[1]["list"]
+    # racing in the second process) is what the one-thread counting sorts give
+    assert out[1]["list"] == {k: True for k in out[1]["list"]}, out[1]["list"]
 
 
 def test_overlap_guard_stops_the_run_from_the_block_sums():

@@ -191,12 +191,13 @@ class NeighborList:
         self.rebuilds = 0
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The list as it stands, for comparing lists entry for entry: the cells (disc slots in
-        cell order, ``cell_items`` (n,)), the CSR starts ``pair_start`` (n+1,), the pairs'
-        second discs ``pair_j`` (npairs,), the j-list starts ``jstart`` (n+1,) and pair ids
-        ``jlist`` (npairs,)."""
+        """The list as it stands, for comparing lists entry for entry: each disc's cell
+        ``cell_of`` (n,), the disc slots in cell order ``cell_items`` (n,), the CSR starts
+        ``pair_start`` (n+1,), the pairs' discs ``pair_i``, ``pair_j`` (npairs,), the j-list
+        starts ``jstart`` (n+1,) and pair ids ``jlist`` (npairs,)."""
         m = self.npairs[None]
-        return {"cell_items": self.cell_items.to_numpy(), "pair_start": self.pair_start.to_numpy(),
+        return {"cell_of": self.cell_of.to_numpy(), "cell_items": self.cell_items.to_numpy(),
+                "pair_start": self.pair_start.to_numpy(), "pair_i": self.pb.pair_i.to_numpy()[:m],
                 "pair_j": self.pb.pair_j.to_numpy()[:m], "jstart": self.jstart.to_numpy(),
                 "jlist": self.pb.jlist.to_numpy()[:m]}
 
