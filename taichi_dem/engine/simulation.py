@@ -681,6 +681,15 @@ class Simulation:
         return 1.0 + self.rate[None] * self.dt
 
     @ti.func
+    def _verlet_step(self, pb: ti.template()):
+        """A step but its end: half kick, drift and box scaling, the pair forces, the gather,
+        second half kick and guards (the serial and parallel kernels; the persistent kernel
+        splits the same parts over its team)."""
+        self._kick_drift_all()
+        self._pair_forces_all(pb, self.dt)
+        self._kick_check(pb, 0, self.n)
+
+    @ti.func
     def _kick_drift_all(self):
         """Half kick, drift and the affine box scaling of this step (the box is updated here, so
         the pair loop sees the box the positions are in)."""
@@ -901,6 +910,16 @@ class Simulation:
         self._stop[None] |= STOP_ERROR
 
     @ti.func
+    def _store_measurement(self, L, s, ke, ke_free):
+        """The measurement from its sums: stress (N/m) = s (3,) N m over the box area (L, m),
+        the kinetic energy of the equilibrium test ke and the whole kinetic energy ke + ke_free
+        (J)."""
+        area = L[0] * L[1]
+        self._stress[None] = ti.Vector([s[0] / area, s[1] / area, s[2] / area])
+        self._kinetic_test[None] = ke
+        self._kinetic[None] = ke + ke_free
+
+    @ti.func
     def _measure_now(self, pb: ti.template(), guard: ti.template()):
         """Stress (N/m, compressive positive) and kinetic energy (J); serial sums, fixed order.
         With ``guard`` = GUARD_STOP (in the run) an overlap beyond numerics.max_overlap stops the
@@ -912,10 +931,7 @@ class Simulation:
                 self._bearing[i] = 0
         s, _over, _value = self._pair_sums(pb, L, 0, self.nl.npairs[None], guard)
         s, ke, ke_free = self._disc_sums(0, self.n, s)
-        area = L[0] * L[1]
-        self._stress[None] = ti.Vector([s[0] / area, s[1] / area, s[2] / area])
-        self._kinetic_test[None] = ke
-        self._kinetic[None] = ke + ke_free
+        self._store_measurement(L, s, ke, ke_free)
 
     @ti.func
     def _sum_slices(self, pb: ti.template()):
@@ -966,10 +982,7 @@ class Simulation:
             s += ti.Vector([p[0], p[1], p[2]])
             ke += p[3]
             ke_free += p[4]
-        area = L[0] * L[1]
-        self._stress[None] = ti.Vector([s[0] / area, s[1] / area, s[2] / area])
-        self._kinetic_test[None] = ke
-        self._kinetic[None] = ke + ke_free
+        self._store_measurement(L, s, ke, ke_free)
 
     @ti.kernel
     def _measure_kernel(self, pb: ti.template()):
@@ -1025,9 +1038,7 @@ class Simulation:
         inline = 0
         last = REBUILT
         while done < max_steps:
-            self._kick_drift_all()
-            self._pair_forces_all(pb, self.dt)
-            self._kick_check(pb, 0, self.n)
+            self._verlet_step(pb)
             self._end_of_step(pb, stop_calm, False)
             done += 1
             if self._stop[None] == STOP_REBUILD and inline < free and done < max_steps:
@@ -1149,9 +1160,7 @@ class Simulation:
 
     @ti.kernel
     def _step_parallel(self, pb: ti.template(), stop_calm: ti.i32) -> ti.i32:
-        self._kick_drift_all()
-        self._pair_forces_all(pb, self.dt)
-        self._kick_check(pb, 0, self.n)
+        self._verlet_step(pb)
         self._end_of_step(pb, stop_calm, False)
         return self._stop[None]
 
@@ -1159,9 +1168,7 @@ class Simulation:
     def _step_parallel_summed(self, pb: ti.template(), stop_calm: ti.i32) -> ti.i32:
         """The parallel kernel's step that measures, under ``backend.sums = "blocks"`` (the run
         loop calls it for the steps that end on a multiple of controller.interval)."""
-        self._kick_drift_all()
-        self._pair_forces_all(pb, self.dt)
-        self._kick_check(pb, 0, self.n)
+        self._verlet_step(pb)
         self._sum_slices(pb)
         self._end_of_step(pb, stop_calm, True)
         return self._stop[None]
